@@ -1,0 +1,4 @@
+# Stage 1 of the bpt encoder ablation without pixel-aligned image features.
+base: [../../stage1.yaml, switches.yaml]
+train:
+  run_dir: runs/front3d/bpt/ablations/no_image_features/stage1

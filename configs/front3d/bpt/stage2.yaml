@@ -1,0 +1,7 @@
+# PixARMesh-bpt, stage 2 (joint pose-mesh training) from the stage-1 weights, 25000 iterations.
+base: [../common.yaml, ../../models/bpt.yaml]
+train:
+  stage: 2
+  max_steps: 25000
+  init_from: runs/front3d/bpt/stage1/checkpoints/last
+  run_dir: runs/front3d/bpt/stage2

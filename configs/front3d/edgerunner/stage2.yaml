@@ -1,0 +1,7 @@
+# PixARMesh-edgerunner, stage 2 (joint pose-mesh training) from the stage-1 weights, 30000 iterations.
+base: [../common.yaml, ../../models/edgerunner.yaml]
+train:
+  stage: 2
+  max_steps: 30000
+  init_from: runs/front3d/edgerunner/stage1/checkpoints/last
+  run_dir: runs/front3d/edgerunner/stage2

@@ -1,0 +1,30 @@
+"""Uniform quantization of [-1, 1] into N bins, as the reference implementations do it.
+
+`q = clip(floor((x + 1) / 2 * N), 0, N - 1)`; dequantization returns the bin centre
+`(q + 0.5) / N * 2 - 1`, so `quantize(dequantize(q)) == q` for every bin.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["quantize", "dequantize", "bin_size"]
+
+
+def quantize(x: np.ndarray, n: int) -> np.ndarray:
+    """Bin index in [0, n) of each coordinate in `x` (any shape); raises on NaN or inf."""
+    x = np.asarray(x, dtype=np.float64)
+    if not np.isfinite(x).all():
+        bad = int((~np.isfinite(x)).sum())
+        raise ValueError(f"cannot quantize: {bad} coordinate(s) are NaN or infinite")
+    return np.clip(np.floor((x + 1.0) * 0.5 * n), 0, n - 1).astype(np.int64)
+
+
+def dequantize(q: np.ndarray, n: int) -> np.ndarray:
+    """Centre of bin `q` in [-1, 1] (float64, same shape as `q`)."""
+    return (np.asarray(q, dtype=np.float64) + 0.5) / n * 2.0 - 1.0
+
+
+def bin_size(n: int) -> float:
+    """Width of one bin: 2 / n."""
+    return 2.0 / n

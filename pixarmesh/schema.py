@@ -1,0 +1,123 @@
+"""The config schema: one dataclass per section, every field with a one-line help text.
+
+Defaults are the paper's EdgeRunner variant (stage 2) on 3D-FRONT; the YAML files in `configs/` hold
+only their delta over their bases. Each section lists the knobs of one layer; a later layer adds its
+fields here when it needs them. Loading, merging, overrides and strict checking live in
+:mod:`pixarmesh.config`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+from pixarmesh.config import param
+
+__all__ = ["Config", "DataConfig", "TokenizerConfig", "ModelConfig", "TrainConfig"]
+
+
+@dataclass
+class DataConfig:
+    root: str = param("data/front3d", "dataset root holding packed/, meshes/ and meta/ (3D-FRONT or toy world)")
+    train_split: str = param("train", "split used for training")
+    val_split: str = param("val", "split used for validation loss and sample generation")
+    test_split: str = param("test", "split used by inference and evaluation")
+    object_points: int = param(8192, "points sampled per object (8192 EdgeRunner, 4096 BPT)")
+    scene_points: int = param(16384, "points sampled from the whole observed scene")
+    point_normals: bool = param(False, "attach estimated normals to object points (BPT encoder)")
+    min_object_points: int = param(64, "objects with fewer valid masked depth pixels are skipped and counted")
+    depth: Literal["gt", "pred"] = param("gt", "depth input: ground truth or predicted (Depth Pro format)")
+    masks: Literal["gt", "pred"] = param("gt", "instance masks: ground truth or predicted (Grounded-SAM format)")
+    test_bound: float = param(0.95, "scene normalization bound b at test time (observations fit [-b, b]^3)")
+    train_bound: tuple[float, float] = param((0.75, 0.95), "training bound b ~ U(low, high)")
+    augment: bool = param(True, "apply training augmentation (yaw, scale, shift, depth jitter)")
+    yaw_degrees: float = param(45.0, "training yaw augmentation U(-yaw, yaw) about +Y, degrees")
+    shift: float = param(0.2, "training shift augmentation U(-shift, shift), clipped inside the bound")
+    depth_jitter: float = param(0.02, "std of Gaussian depth jitter on valid pixels, metres")
+    num_workers: int = param(4, "data loader worker processes per rank")
+
+    def validate(self) -> None:
+        lo, hi = self.train_bound
+        if not 0 < lo <= hi <= 1:
+            raise ValueError(f"train_bound must satisfy 0 < low <= high <= 1, got {self.train_bound}")
+        if not 0 < self.test_bound <= 1:
+            raise ValueError(f"test_bound must be in (0, 1], got {self.test_bound}")
+
+
+@dataclass
+class TokenizerConfig:
+    name: Literal["edgerunner", "bpt"] = param("edgerunner", "mesh tokenizer: EdgeRunner (compact EdgeBreaker) or BPT")
+    resolution: int = param(512, "quantization bins per axis over [-1, 1] (EdgeRunner 512, BPT 128)")
+    blocks_per_axis: int = param(8, "BPT only: blocks per axis; offsets per axis = resolution / blocks")
+    reference_compat: bool = param(False, "BPT only: emit the released BPT weights' exact token stream")
+
+    def validate(self) -> None:
+        if self.resolution < 2:
+            raise ValueError(f"resolution must be at least 2, got {self.resolution}")
+        if self.name == "bpt" and self.resolution % self.blocks_per_axis:
+            raise ValueError(
+                f"resolution {self.resolution} is not divisible by blocks_per_axis {self.blocks_per_axis}"
+            )
+
+
+@dataclass
+class ModelConfig:
+    image_encoder: str = param("facebook/dinov2-with-registers-small", "DINOv2-with-registers: local folder or hub id")
+    image_channels: int = param(384, "channels of the image feature map (384 for the small DINOv2)")
+    image_features: bool = param(True, "add pixel-aligned image features to the point encoder")
+    context_aggregation: bool = param(True, "object latents cross-attend to the scene latents")
+    fourier_frequencies: int = param(8, "Fourier frequencies 2^k*pi per axis in the point embedding")
+    encoder_width: int = param(1024, "width of the point encoder")
+    encoder_heads: int = param(16, "attention heads in the point encoder and context aggregator")
+    num_latents: int = param(2048, "learned queries of the point encoder (2048 EdgeRunner, 257 BPT)")
+    encoder_self_layers: int = param(0, "self-attention layers after the encoder's cross-attention (0 EdgeRunner, 8 BPT)")
+    latent_dim: int = param(64, "channels of the latent code handed to the decoder")
+    conditioning: Literal["prefix", "cross_attention"] = param("prefix", "how the decoder sees the latents")
+    n_layer: int = param(24, "decoder transformer blocks")
+    n_embd: int = param(1536, "decoder width")
+    n_head: int = param(16, "decoder attention heads")
+    max_seq_len: int = param(16384, "longest object token sequence (bos + pose + sep + mesh + eos)")
+    max_faces: int = param(4000, "largest face count the face-count embedding knows")
+    dropout: float = param(0.0, "dropout in the decoder")
+
+    def validate(self) -> None:
+        for name in ("encoder_width", "n_embd"):
+            heads = self.encoder_heads if name == "encoder_width" else self.n_head
+            if getattr(self, name) % heads:
+                raise ValueError(f"{name}={getattr(self, name)} is not divisible by its heads ({heads})")
+
+
+@dataclass
+class TrainConfig:
+    run_dir: str = param("runs/default", "run directory: checkpoints, logs, the resolved config")
+    stage: Literal[1, 2] = param(2, "1: loss on <bos> pose <sep> only (layout bootstrapping); 2: full sequence")
+    init_from: str | None = param(None, "checkpoint (folder or .safetensors) to initialize weights from")
+    max_steps: int = param(30000, "optimizer steps")
+    global_batch_size: int = param(64, "sequences per optimizer step over all ranks and accumulation")
+    micro_batch_size: int = param(8, "sequences per forward pass on one rank")
+    lr: float = param(1e-4, "peak learning rate (AdamW)")
+    min_lr: float = param(1e-5, "learning rate at the end of the cosine decay")
+    warmup_steps: int = param(500, "linear warm-up steps")
+    weight_decay: float = param(0.1, "AdamW weight decay, applied to matrices only")
+    betas: tuple[float, float] = param((0.9, 0.95), "AdamW betas")
+    grad_clip: float = param(1.0, "clip the global gradient norm to this value")
+    precision: Literal["auto", "bf16", "fp32"] = param("auto", "auto: bf16 autocast on GPU, fp32 on CPU")
+    seed: int = param(0, "seed for weights, data order and augmentation")
+    log_every: int = param(10, "steps between logged scalars")
+    val_every: int = param(1000, "steps between validation passes")
+    save_every: int = param(1000, "steps between checkpoints")
+    keep_last: int = param(3, "step checkpoints kept besides last and best")
+
+    def validate(self) -> None:
+        if self.max_steps < 0:
+            raise ValueError(f"max_steps must be >= 0, got {self.max_steps}")
+        if self.global_batch_size < 1 or self.micro_batch_size < 1:
+            raise ValueError("batch sizes must be positive")
+
+
+@dataclass
+class Config:
+    data: DataConfig = param(DataConfig(), "dataset, sampling and augmentation")
+    tokenizer: TokenizerConfig = param(TokenizerConfig(), "mesh and pose tokenization")
+    model: ModelConfig = param(ModelConfig(), "encoder, context aggregation and decoder")
+    train: TrainConfig = param(TrainConfig(), "optimization, schedule, checkpoints and logging")

@@ -1,0 +1,39 @@
+"""Layer 2: mesh tokenizers (EdgeRunner, BPT), the object sequence, and grammar automata.
+
+One entry point: `build_tokenizer(name, **options)` returns a `MeshTokenizer`; tokenizers register
+themselves in `_REGISTRY` by module, imported on first use.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+from pixarmesh.tokenizers.base import MeshTokenizer
+
+__all__ = ["build_tokenizer", "available_tokenizers", "tokenizer_from_config", "MeshTokenizer"]
+
+# name -> "module:Class"; the module is imported only when the tokenizer is built
+_REGISTRY = {
+    "edgerunner": "pixarmesh.tokenizers.edgerunner:EdgeRunnerTokenizer",
+    "bpt": "pixarmesh.tokenizers.bpt:BPTTokenizer",
+}
+
+
+def available_tokenizers() -> list[str]:
+    return sorted(_REGISTRY)
+
+
+def build_tokenizer(name: str, **options) -> MeshTokenizer:
+    """The tokenizer called `name` ("edgerunner" or "bpt"), with its options (e.g. resolution=512)."""
+    if name not in _REGISTRY:
+        raise ValueError(f"unknown tokenizer {name!r}; available: {', '.join(available_tokenizers())}")
+    module, cls = _REGISTRY[name].split(":")
+    return getattr(importlib.import_module(module), cls)(**options)
+
+
+def tokenizer_from_config(cfg) -> MeshTokenizer:
+    """The tokenizer a `TokenizerConfig` describes."""
+    if cfg.name == "bpt":
+        return build_tokenizer("bpt", resolution=cfg.resolution, blocks_per_axis=cfg.blocks_per_axis,
+                               reference_compat=cfg.reference_compat)
+    return build_tokenizer(cfg.name, resolution=cfg.resolution)
