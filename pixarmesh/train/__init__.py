@@ -1,0 +1,1 @@
+"""Layer 5: training — optimizer and schedule, checkpoints, distributed set-up, the training loop."""
