@@ -1,0 +1,1 @@
+"""Layer 5: evaluation — metrics, alignment, layout matching, and the paper's protocol and tables."""

@@ -1,0 +1,75 @@
+"""Metrics against brute force and hand-worked cases; alignment recovers a similarity transform."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from pixarmesh.eval.align import AlignSettings, align_7dof
+from pixarmesh.eval.layout import match_boxes, scene_layout_iou
+from pixarmesh.eval.metrics import chamfer_distance, chamfer_one_way, f_score, nearest_sq_dists
+from pixarmesh.geometry.boxes import box_corners, transform_points
+
+
+def brute_sq(a, b):
+    return ((a[:, None, :] - b[None, :, :]) ** 2).sum(-1).min(1)
+
+
+def test_nearest_and_chamfer_match_brute_force():
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(size=(300, 3)), rng.normal(size=(200, 3)) + 0.3
+    assert np.allclose(nearest_sq_dists(a, b), brute_sq(a, b))
+    assert chamfer_distance(a, b) == pytest.approx(brute_sq(a, b).mean() + brute_sq(b, a).mean())
+    assert chamfer_distance(a, b) == pytest.approx(chamfer_distance(b, a))
+    assert chamfer_one_way(a, b) == pytest.approx(brute_sq(a, b).mean())
+    assert chamfer_distance(a, a) == 0.0
+
+
+def test_hand_worked_chamfer_and_fscore():
+    gt = np.array([[0.0, 0, 0], [1.0, 0, 0]])
+    pred = np.array([[0.0, 0, 0.04], [0.0, 0, 0.05], [3.0, 0, 0]])
+    # pred -> gt squared: 0.0016, 0.0025, 4 ; gt -> pred: 0.0016, 1 + 0.0016
+    assert chamfer_one_way(pred, gt) == pytest.approx((0.0016 + 0.0025 + 4) / 3)
+    assert chamfer_distance(pred, gt) == pytest.approx((0.0016 + 0.0025 + 4) / 3 + (0.0016 + 1.0016) / 2)
+    f, p, r = f_score(pred, gt, threshold=0.002)  # squared threshold: only the 0.0016 pair passes
+    assert (p, r) == pytest.approx((100 / 3, 50.0))
+    assert f == pytest.approx(2 * (100 / 3) * 50 / (100 / 3 + 50))
+    assert f_score(pred, gt, threshold=0.0001) == (0.0, 0.0, 0.0)
+    assert f_score(gt, gt) == (100.0, 100.0, 100.0)
+    with pytest.raises(ValueError, match="non-empty"):
+        chamfer_distance(np.zeros((0, 3)), gt)
+
+
+def test_alignment_recovers_random_similarity():
+    rng = np.random.default_rng(3)
+    # an asymmetric shape (an L of two boxes) so the optimum is unique
+    mesh = trimesh.util.concatenate([
+        trimesh.creation.box(extents=[1.0, 0.2, 0.3]),
+        trimesh.creation.box(extents=[0.2, 0.7, 0.3], transform=trimesh.transformations.translation_matrix([0.4, 0.45, 0])),
+    ])
+    pts = trimesh.sample.sample_surface(mesh, 600, seed=1)[0]
+    for trial in range(2):
+        yaw, pitch, roll = rng.uniform(-np.pi, np.pi), *rng.uniform(-0.2, 0.2, 2)
+        s = rng.uniform(0.7, 1.4)
+        t_true = np.eye(4)
+        t_true[:3, :3] = s * trimesh.transformations.euler_matrix(pitch, yaw, roll, "rxyz")[:3, :3]
+        t_true[:3, 3] = rng.uniform(-0.2, 0.2, 3)
+        target = transform_points(t_true, pts)
+        res = align_7dof(pts, target, AlignSettings(restarts=8, steps=120, seed=trial))
+        assert res.loss < 1e-4
+        assert np.abs(transform_points(res.transform, pts) - target).max() < 0.02
+        assert np.allclose(res.transform, t_true, atol=0.02)
+
+
+def test_layout_matching_hand_worked():
+    gt = np.stack([box_corners([0, 0, 0], [2, 2, 2]), box_corners([5, 0, 0], [1, 1, 1])])
+    pred = np.stack([box_corners([5, 0, 0], [1, 1, 1]),  # exactly GT 1
+                     box_corners([1, 0, 0], [2, 2, 2]),  # half of GT 0 -> IoU 4/12
+                     box_corners([-9, 0, 0], [1, 1, 1])])  # matches nothing
+    pairs, ious = match_boxes(pred, gt)
+    assert sorted(pairs) == [(0, 1), (1, 0)]
+    assert ious[1, 0] == pytest.approx(1 / 3)
+    assert scene_layout_iou(pred, gt) == pytest.approx((1 + 1 / 3) / 2)
+    assert scene_layout_iou(pred[:1], gt) == pytest.approx(0.5)  # the missing box counts as 0
+    assert scene_layout_iou(np.zeros((0, 8, 3)), gt) == 0.0
