@@ -26,6 +26,13 @@ def build_parser() -> argparse.ArgumentParser:
     show.add_argument("--no-comments", action="store_true", help="omit the per-field help comments")
     show.set_defaults(func=_run_config_show)
 
+    p = sub.add_parser("model", help="inspect models")
+    model_sub = p.add_subparsers(dest="model_command", metavar="ACTION", required=True)
+    info = model_sub.add_parser("info", help="print one JSON line of parameter counts (built on the meta device)")
+    info.add_argument("config", help="YAML config file")
+    info.add_argument("overrides", nargs="*", help="section.key=value overrides (values parsed as YAML)")
+    info.set_defaults(func=_run_model_info)
+
     p = sub.add_parser("demo", help="run the pipeline on the embedded toy world (what `make demo` runs)")
     p.add_argument("--out", default="runs/demo", help="output folder")
     p.set_defaults(func=_run_demo)
@@ -41,6 +48,21 @@ def _run_config_show(args: argparse.Namespace) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     sys.stdout.write(dump_config(cfg, comments=not args.no_comments))
+    return 0
+
+
+def _run_model_info(args: argparse.Namespace) -> int:
+    import json
+
+    from pixarmesh.config import ConfigError, load_config
+    from pixarmesh.models.info import model_info
+
+    try:
+        cfg = load_config(args.config, args.overrides)
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(json.dumps(model_info(cfg)))
     return 0
 
 

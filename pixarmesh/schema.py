@@ -13,7 +13,7 @@ from typing import Literal
 
 from pixarmesh.config import param
 
-__all__ = ["Config", "DataConfig", "TokenizerConfig", "ModelConfig", "TrainConfig"]
+__all__ = ["Config", "DataConfig", "TokenizerConfig", "ModelConfig", "TrainConfig", "EvalConfig"]
 
 
 @dataclass
@@ -62,7 +62,7 @@ class TokenizerConfig:
 
 @dataclass
 class ModelConfig:
-    image_encoder: str = param("facebook/dinov2-with-registers-small", "DINOv2-with-registers: local folder or hub id")
+    image_encoder: str = param("facebook/dinov2-with-registers-small", "DINOv2-with-registers: local folder, hub id, or random[:key=value,...]")
     image_channels: int = param(384, "channels of the image feature map (384 for the small DINOv2)")
     image_features: bool = param(True, "add pixel-aligned image features to the point encoder")
     context_aggregation: bool = param(True, "object latents cross-attend to the scene latents")
@@ -79,12 +79,21 @@ class ModelConfig:
     max_seq_len: int = param(16384, "longest object token sequence (bos + pose + sep + mesh + eos)")
     max_faces: int = param(4000, "largest face count the face-count embedding knows")
     dropout: float = param(0.0, "dropout in the decoder")
+    mlp: Literal["gelu", "geglu"] = param("gelu", "decoder feed-forward: GELU MLP (EdgeRunner) or GEGLU (BPT)")
+    mlp_ratio: float = param(4.0, "decoder feed-forward hidden width / n_embd")
+    encoder_ff_ratio: float = param(4.0, "GEGLU hidden width / encoder_width in the point encoder blocks")
+    context_heads: int = param(4, "attention heads of the context aggregator (on latent_dim channels)")
+    face_count_dropout: float = param(0.1, "prefix only: training probability of replacing the face count by 0 = unknown")
 
     def validate(self) -> None:
         for name in ("encoder_width", "n_embd"):
             heads = self.encoder_heads if name == "encoder_width" else self.n_head
             if getattr(self, name) % heads:
                 raise ValueError(f"{name}={getattr(self, name)} is not divisible by its heads ({heads})")
+        if self.latent_dim % self.context_heads:
+            raise ValueError(f"latent_dim={self.latent_dim} is not divisible by context_heads ({self.context_heads})")
+        if not 0 <= self.face_count_dropout <= 1:
+            raise ValueError(f"face_count_dropout must be in [0, 1], got {self.face_count_dropout}")
 
 
 @dataclass
@@ -116,8 +125,23 @@ class TrainConfig:
 
 
 @dataclass
+class EvalConfig:
+    points_per_mesh: int = param(10000, "uniform surface points sampled per mesh for scoring")
+    fit_points: int = param(5000, "points of each cloud used to fit the object-level alignment")
+    restarts: int = param(20, "alignment restarts from random initial yaws, optimized as one batch")
+    object_steps: int = param(50, "Adam steps of the object-level 7-DoF alignment")
+    scene_steps: int = param(200, "Adam steps of the scene-level 7-DoF alignment")
+    align_lr: float = param(0.05, "Adam learning rate of the alignment")
+    f_threshold: float = param(0.002, "F-score threshold on the squared nearest-neighbour distance")
+    f_threshold_loose: float = param(0.1, "second, looser F-score threshold reported beside the main one")
+    seed: int = param(0, "seed for surface sampling and alignment restarts")
+    skip_failed: bool = param(False, "reproduce the reference's rule of dropping failed objects from the averages")
+
+
+@dataclass
 class Config:
     data: DataConfig = param(DataConfig(), "dataset, sampling and augmentation")
     tokenizer: TokenizerConfig = param(TokenizerConfig(), "mesh and pose tokenization")
     model: ModelConfig = param(ModelConfig(), "encoder, context aggregation and decoder")
     train: TrainConfig = param(TrainConfig(), "optimization, schedule, checkpoints and logging")
+    eval: EvalConfig = param(EvalConfig(), "the evaluation protocol (paper defaults; smaller for CPU runs)")

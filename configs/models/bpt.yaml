@@ -14,6 +14,7 @@ model:
   n_embd: 1024
   n_head: 16
   max_seq_len: 10240
+  mlp: geglu  # BPT's decoder feed-forward is gated (GEGLU, 4x)
 data:
   object_points: 4096
   point_normals: true

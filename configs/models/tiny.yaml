@@ -3,7 +3,7 @@ tokenizer:
   name: edgerunner
   resolution: 64
 model:
-  image_encoder: tiny-random  # tests build a random DINOv2 config; nothing is downloaded
+  image_encoder: random  # a small seeded random DINOv2-reg (32 channels, 2 layers): nothing is downloaded
   image_channels: 32
   encoder_width: 64
   encoder_heads: 4

@@ -1,0 +1,336 @@
+"""The autoregressive token decoder: a GPT-style transformer with learned positions and a KV cache.
+
+Read top to bottom: attention, feed-forward, block, decoder. Two ways to see the condition (the
+aggregated point latents, (B, L, latent_dim)):
+
+- ``prefix`` (EdgeRunner variant): the latents are projected to the decoder width and placed before
+  the tokens, followed by one face-count embedding, so the sequence is
+  ``[z_1 .. z_L, face] <bos> pose <sep> mesh <eos>`` under one causal mask (L + 1 prefix tokens);
+- ``cross_attention`` (BPT variant): the latents are projected to the decoder width and every block
+  cross-attends to them; the token sequence itself starts at ``<bos>``.
+
+Face-count conditioning (prefix variant only): index 0 means "unknown", index n (1..max_faces) a
+target of n faces (larger counts clamp to max_faces). At inference the face count is unknown, so 0
+is used; training drops the true count to 0 with probability ``face_count_dropout`` so the model
+learns that case (the collate function sends 0 already in stage 1).
+
+``forward(tokens, cond, targets=None)`` returns ``(logits, loss)``: logits (B, T, V) for the token
+positions only; loss is a dict with the mean cross-entropy over all counted targets (``loss``) and
+per segment (``pose_loss``, ``mesh_loss``, with their target counts), computed from the target
+``types`` (pose = POSE or SEP targets, mesh = MESH or EOS targets, PAD/BOS never count).
+
+Incremental decoding: ``prefill(tokens, cond)`` runs the prefix and first tokens and returns a
+``KVCache``; ``step(token, cache)`` appends one token per row. ``KVCache.keep(rows)`` drops finished
+rows, so they stop costing work.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from pixarmesh.tokenizers.sequence import MESH_SEGMENT, POSE_SEGMENT
+
+__all__ = ["DecoderSpec", "Decoder", "KVCache", "segment_losses"]
+
+
+@dataclass
+class DecoderSpec:
+    vocab_size: int
+    n_layer: int
+    n_embd: int
+    n_head: int
+    max_seq_len: int  # longest token sequence (without the prefix)
+    cond_dim: int  # channels of the condition latents
+    num_cond: int  # number of condition latents L
+    conditioning: str = "prefix"  # "prefix" or "cross_attention"
+    mlp: str = "gelu"  # "gelu" (4x MLP) or "geglu"
+    mlp_ratio: float = 4.0
+    max_faces: int = 4000
+    face_count_dropout: float = 0.0
+    dropout: float = 0.0
+    pad_id: int = 0
+
+    @property
+    def prefix_len(self) -> int:
+        return self.num_cond + 1 if self.conditioning == "prefix" else 0
+
+
+class KVCache:
+    """Preallocated per-layer keys/values (B, H, capacity, hd) plus cached cross-attention K/V."""
+
+    def __init__(self, n_layer: int, batch: int, n_head: int, head_dim: int, capacity: int,
+                 device, dtype):
+        shape = (batch, n_head, capacity, head_dim)
+        self.k = [torch.empty(shape, device=device, dtype=dtype) for _ in range(n_layer)]
+        self.v = [torch.empty(shape, device=device, dtype=dtype) for _ in range(n_layer)]
+        self.cross: list[tuple[torch.Tensor, torch.Tensor] | None] = [None] * n_layer
+        self.length = 0  # filled positions (same for every row: all rows advance together)
+        self.capacity = capacity
+
+    @property
+    def batch(self) -> int:
+        return self.k[0].shape[0]
+
+    def keep(self, rows: torch.Tensor) -> None:
+        """Keep only batch rows `rows` (1-D index tensor), in that order."""
+        n = self.length
+        for i in range(len(self.k)):
+            # copy only the filled part; the rest stays writable capacity
+            k = self.k[i].new_empty((len(rows), *self.k[i].shape[1:]))
+            v = self.v[i].new_empty((len(rows), *self.v[i].shape[1:]))
+            k[:, :, :n] = self.k[i][rows, :, :n]
+            v[:, :, :n] = self.v[i][rows, :, :n]
+            self.k[i], self.v[i] = k, v
+            if self.cross[i] is not None:
+                ck, cv = self.cross[i]
+                self.cross[i] = (ck[rows], cv[rows])
+
+
+# --------------------------------------------------------------------------------------------------
+
+
+class SelfAttention(nn.Module):
+    def __init__(self, d: int, n_head: int, dropout: float):
+        super().__init__()
+        self.n_head = n_head
+        self.qkv = nn.Linear(d, 3 * d)
+        self.proj = nn.Linear(d, d)
+        self.dropout = dropout
+
+    def forward(self, x: torch.Tensor, cache: KVCache | None = None, layer: int = 0) -> torch.Tensor:
+        b, t, d = x.shape  # (B, T, C)
+        q, k, v = self.qkv(x).split(d, dim=2)
+        q, k, v = (z.view(b, t, self.n_head, d // self.n_head).transpose(1, 2) for z in (q, k, v))  # (B, H, T, hd)
+        p = self.dropout if self.training else 0.0
+        if cache is None:
+            y = F.scaled_dot_product_attention(q, k, v, is_causal=True, dropout_p=p)
+        else:
+            start = cache.length
+            if start + t > cache.capacity:
+                raise ValueError(f"KV cache full: {start + t} positions > capacity {cache.capacity}")
+            cache.k[layer][:, :, start:start + t] = k
+            cache.v[layer][:, :, start:start + t] = v
+            k_all = cache.k[layer][:, :, :start + t]  # (B, H, S, hd)
+            v_all = cache.v[layer][:, :, :start + t]
+            if t == 1:  # one new token sees everything before it
+                y = F.scaled_dot_product_attention(q, k_all, v_all)
+            elif start == 0:
+                y = F.scaled_dot_product_attention(q, k_all, v_all, is_causal=True)
+            else:  # several new tokens after a filled cache: causal mask offset by `start`
+                mask = torch.ones(t, start + t, dtype=torch.bool, device=x.device).tril(start)
+                y = F.scaled_dot_product_attention(q, k_all, v_all, attn_mask=mask)
+        y = y.transpose(1, 2).reshape(b, t, d)  # (B, T, C)
+        return self.proj(y)
+
+
+class CrossAttention(nn.Module):
+    """Queries from the tokens, keys/values from the condition (already at the decoder width)."""
+
+    def __init__(self, d: int, n_head: int, dropout: float):
+        super().__init__()
+        self.n_head = n_head
+        self.q = nn.Linear(d, d)
+        self.kv = nn.Linear(d, 2 * d)
+        self.proj = nn.Linear(d, d)
+        self.dropout = dropout
+
+    def cond_kv(self, cond: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        b, s, d = cond.shape  # (B, L, C)
+        k, v = self.kv(cond).split(d, dim=2)
+        return tuple(z.view(b, s, self.n_head, d // self.n_head).transpose(1, 2) for z in (k, v))  # (B, H, L, hd)
+
+    def forward(self, x: torch.Tensor, cond: torch.Tensor | None, cache: KVCache | None = None,
+                layer: int = 0) -> torch.Tensor:
+        b, t, d = x.shape
+        if cache is not None and cache.cross[layer] is not None:
+            k, v = cache.cross[layer]
+        else:
+            k, v = self.cond_kv(cond)
+            if cache is not None:
+                cache.cross[layer] = (k, v)
+        q = self.q(x).view(b, t, self.n_head, d // self.n_head).transpose(1, 2)  # (B, H, T, hd)
+        p = self.dropout if self.training else 0.0
+        y = F.scaled_dot_product_attention(q, k, v, dropout_p=p)
+        return self.proj(y.transpose(1, 2).reshape(b, t, d))
+
+
+class MLP(nn.Module):
+    def __init__(self, d: int, kind: str, ratio: float, dropout: float):
+        super().__init__()
+        hidden = int(round(d * ratio))
+        self.glu = kind == "geglu"
+        self.fc = nn.Linear(d, 2 * hidden if self.glu else hidden)
+        self.proj = nn.Linear(hidden, d)
+        self.drop = nn.Dropout(dropout)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        h = self.fc(x)
+        if self.glu:
+            a, g = h.chunk(2, dim=-1)
+            h = a * F.gelu(g)
+        else:
+            h = F.gelu(h)
+        return self.drop(self.proj(h))
+
+
+class Block(nn.Module):
+    def __init__(self, spec: DecoderSpec):
+        super().__init__()
+        d = spec.n_embd
+        self.ln_1 = nn.LayerNorm(d)
+        self.attn = SelfAttention(d, spec.n_head, spec.dropout)
+        self.cross = None
+        if spec.conditioning == "cross_attention":
+            self.ln_c = nn.LayerNorm(d)
+            self.cross = CrossAttention(d, spec.n_head, spec.dropout)
+        self.ln_2 = nn.LayerNorm(d)
+        self.mlp = MLP(d, spec.mlp, spec.mlp_ratio, spec.dropout)
+        self.drop = nn.Dropout(spec.dropout)
+
+    def forward(self, x, cond=None, cache=None, layer=0):
+        x = x + self.drop(self.attn(self.ln_1(x), cache, layer))
+        if self.cross is not None:
+            x = x + self.drop(self.cross(self.ln_c(x), cond, cache, layer))
+        return x + self.mlp(self.ln_2(x))
+
+
+# --------------------------------------------------------------------------------------------------
+
+
+def segment_losses(logits: torch.Tensor, targets: torch.Tensor, types: torch.Tensor) -> dict:
+    """Cross-entropy of `logits` (B, T, V) against `targets` (B, T), split by target `types` (B, T).
+
+    Returns ``loss`` (mean over pose + mesh targets), ``pose_loss``, ``mesh_loss`` (0 when a segment
+    has no targets) and the counts ``pose_tokens``, ``mesh_tokens``.
+    """
+    nll = F.cross_entropy(logits.float().flatten(0, 1), targets.flatten(), reduction="none")  # (B*T,)
+    types = types.flatten()
+    pose = torch.zeros_like(types, dtype=torch.bool)
+    mesh = torch.zeros_like(types, dtype=torch.bool)
+    for t in POSE_SEGMENT:
+        pose |= types == int(t)
+    for t in MESH_SEGMENT:
+        mesh |= types == int(t)
+    counted = pose | mesh
+    n_pose, n_mesh = pose.sum(), mesh.sum()
+    out = {
+        "loss": (nll * counted).sum() / counted.sum().clamp(min=1),
+        "pose_loss": (nll * pose).sum() / n_pose.clamp(min=1),
+        "mesh_loss": (nll * mesh).sum() / n_mesh.clamp(min=1),
+        "pose_tokens": n_pose,
+        "mesh_tokens": n_mesh,
+    }
+    return out
+
+
+class Decoder(nn.Module):
+    """GPT-style decoder over object token sequences, conditioned on point latents (see module doc)."""
+
+    def __init__(self, spec: DecoderSpec):
+        super().__init__()
+        if spec.conditioning not in ("prefix", "cross_attention"):
+            raise ValueError(f"conditioning must be 'prefix' or 'cross_attention', got {spec.conditioning!r}")
+        self.spec = spec
+        d = spec.n_embd
+        self.wte = nn.Embedding(spec.vocab_size, d)
+        self.wpe = nn.Embedding(spec.prefix_len + spec.max_seq_len, d)
+        self.cond_proj = nn.Linear(spec.cond_dim, d)
+        self.face_emb = nn.Embedding(spec.max_faces + 1, d) if spec.conditioning == "prefix" else None
+        self.drop = nn.Dropout(spec.dropout)
+        self.blocks = nn.ModuleList(Block(spec) for _ in range(spec.n_layer))
+        self.ln_f = nn.LayerNorm(d)
+        self.lm_head = nn.Linear(d, spec.vocab_size, bias=False)
+        self.apply(self._init_weights)
+        for name, p in self.named_parameters():  # GPT-2: scale residual projections by depth
+            if name.endswith("proj.weight") and "cond_proj" not in name:
+                nn.init.normal_(p, mean=0.0, std=0.02 / math.sqrt(2 * spec.n_layer))
+
+    @staticmethod
+    def _init_weights(m: nn.Module) -> None:
+        if isinstance(m, nn.Linear):
+            nn.init.normal_(m.weight, mean=0.0, std=0.02)
+            if m.bias is not None:
+                nn.init.zeros_(m.bias)
+        elif isinstance(m, nn.Embedding):
+            nn.init.normal_(m.weight, mean=0.0, std=0.02)
+
+    # --- condition -------------------------------------------------------------------------------
+    def face_index(self, num_faces: torch.Tensor | None, batch: int, device) -> torch.Tensor:
+        """(B,) embedding index: 0 = unknown, else min(num_faces, max_faces); dropout to 0 in training."""
+        if num_faces is None:
+            return torch.zeros(batch, dtype=torch.long, device=device)
+        idx = num_faces.long().clamp(0, self.spec.max_faces)
+        if self.training and self.spec.face_count_dropout > 0:
+            drop = torch.rand(idx.shape, device=idx.device) < self.spec.face_count_dropout
+            idx = idx.masked_fill(drop, 0)
+        return idx
+
+    def _embed(self, tokens: torch.Tensor, cond: torch.Tensor, num_faces, start: int,
+               with_prefix: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Input embeddings (B, P + T, C) and the projected condition for cross-attention (or None)."""
+        b, t = tokens.shape
+        x = self.wte(tokens)  # (B, T, C)
+        ctx = None
+        if self.spec.conditioning == "prefix":
+            if with_prefix:
+                z = self.cond_proj(cond)  # (B, L, C)
+                face = self.face_emb(self.face_index(num_faces, b, tokens.device))[:, None]  # (B, 1, C)
+                x = torch.cat([z, face, x], dim=1)
+        else:
+            ctx = self.cond_proj(cond) if cond is not None else None  # (B, L, C)
+        n = x.shape[1]
+        if start + n > self.wpe.num_embeddings:
+            raise ValueError(f"sequence of {start + n - self.spec.prefix_len} tokens exceeds max_seq_len "
+                             f"{self.spec.max_seq_len}")
+        pos = torch.arange(start, start + n, device=tokens.device)
+        return self.drop(x + self.wpe(pos)), ctx
+
+    def _run(self, x, ctx, cache=None):
+        for i, block in enumerate(self.blocks):
+            x = block(x, ctx, cache, i)
+        return self.ln_f(x)
+
+    # --- training / scoring ----------------------------------------------------------------------
+    def forward(self, tokens: torch.Tensor, cond: torch.Tensor, targets: torch.Tensor | None = None,
+                types: torch.Tensor | None = None, num_faces: torch.Tensor | None = None):
+        """`tokens` (B, T) int64, `cond` (B, L, cond_dim) -> (logits (B, T, V), loss dict or None).
+
+        With `targets` (B, T) and their `types` (B, T) the loss dict is computed (see
+        `segment_losses`); for next-token training pass ``targets = tokens[:, 1:]``-style shifted
+        tensors (``PixARMesh.forward`` does this).
+        """
+        x, ctx = self._embed(tokens, cond, num_faces, 0, with_prefix=True)
+        h = self._run(x, ctx)[:, self.spec.prefix_len:]  # (B, T, C) token positions only
+        logits = self.lm_head(h)  # (B, T, V)
+        if targets is None:
+            return logits, None
+        if types is None:
+            raise ValueError("targets need their token types to split the loss into pose and mesh")
+        return logits, segment_losses(logits, targets, types)
+
+    # --- incremental decoding --------------------------------------------------------------------
+    def new_cache(self, batch: int, capacity_tokens: int, device, dtype) -> KVCache:
+        s = self.spec
+        return KVCache(s.n_layer, batch, s.n_head, s.n_embd // s.n_head, s.prefix_len + capacity_tokens,
+                       device, dtype)
+
+    def prefill(self, tokens: torch.Tensor, cond: torch.Tensor, capacity_tokens: int,
+                num_faces: torch.Tensor | None = None) -> tuple[torch.Tensor, KVCache]:
+        """Run prefix + `tokens` (B, T); returns (last logits (B, V), cache holding room for capacity_tokens)."""
+        x, ctx = self._embed(tokens, cond, num_faces, 0, with_prefix=True)
+        cache = self.new_cache(tokens.shape[0], capacity_tokens, x.device, x.dtype)
+        h = self._run(x, ctx, cache)
+        cache.length = x.shape[1]
+        return self.lm_head(h[:, -1]), cache
+
+    def step(self, token: torch.Tensor, cache: KVCache) -> torch.Tensor:
+        """Append one token per row (B,) -> next-token logits (B, V)."""
+        x, _ = self._embed(token[:, None], None, None, cache.length, with_prefix=False)
+        h = self._run(x, None, cache)
+        cache.length += 1
+        return self.lm_head(h[:, -1])

@@ -1,0 +1,183 @@
+"""Grammar-constrained batched generation of object sequences, and their decoding.
+
+All objects of a scene run as one batch. Every row starts with `<bos>` right after the same prefix,
+and all live rows advance one token per step, so their KV caches stay aligned without padding; when
+a row finishes (its grammar state accepts, or it reaches SEP in stage-1 mode) or hits the token cap
+it is dropped from the batch and from the cache, so it stops costing work.
+
+Each step is constrained by the tokenizer's DFA (`TokenGrammar.torch_tables`): logits of tokens not
+allowed in a row's state are set to -inf, then ``state = next_state[state, token]``. Hence every
+finished sequence parses. Sampling: greedy (``temperature=0``), temperature, top-k, top-p, drawn from
+a seeded `torch.Generator`.
+
+`generate_tokens` works on a decoder condition; `generate_objects` runs the full model on a batch
+and returns, per object, the tokens and the decoded pose corners and canonical mesh (with a failure
+reason when the row hit the cap).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from pixarmesh.models.decoder import Decoder
+from pixarmesh.tokenizers.sequence import parse_object_sequence
+
+__all__ = ["SamplingConfig", "generate_tokens", "generate_objects", "GeneratedObject", "filter_logits"]
+
+
+@dataclass
+class SamplingConfig:
+    temperature: float = 0.0  # 0 = greedy
+    top_k: int = 0  # 0 = off
+    top_p: float = 1.0  # 1 = off
+    max_new_tokens: int = 4096  # cap on tokens after <bos>
+    seed: int = 0
+    use_cache: bool = True  # False recomputes the whole sequence every step (reference / tests)
+
+
+def filter_logits(logits: torch.Tensor, top_k: int = 0, top_p: float = 1.0) -> torch.Tensor:
+    """Set logits (B, V) outside the top-k and outside the top-p nucleus to -inf."""
+    if top_k > 0 and top_k < logits.shape[-1]:
+        kth = torch.topk(logits, top_k, dim=-1).values[:, -1:]  # (B, 1)
+        logits = logits.masked_fill(logits < kth, float("-inf"))
+    if top_p < 1.0:
+        sorted_logits, order = torch.sort(logits, dim=-1, descending=True)
+        probs = sorted_logits.softmax(-1)
+        # drop a token when the mass before it already exceeds top_p (the first token always stays)
+        drop_sorted = probs.cumsum(-1) - probs > top_p
+        drop = torch.zeros_like(drop_sorted).scatter(-1, order, drop_sorted)
+        logits = logits.masked_fill(drop, float("-inf"))
+    return logits
+
+
+def _choose(logits: torch.Tensor, s: SamplingConfig, gen: torch.Generator | None) -> torch.Tensor:
+    if s.temperature <= 0:
+        return logits.argmax(-1)
+    logits = filter_logits(logits.float() / s.temperature, s.top_k, s.top_p)
+    probs = logits.softmax(-1)
+    return torch.multinomial(probs, 1, generator=gen)[:, 0]
+
+
+@torch.no_grad()
+def generate_tokens(decoder: Decoder, cond: torch.Tensor, bos_id: int, grammar=None,
+                    sampling: SamplingConfig | None = None, stop_state: int | None = None,
+                    num_faces: torch.Tensor | None = None, stop_ids: tuple[int, ...] = ()) -> list[dict]:
+    """Generate one sequence per row of `cond` (B, L, D).
+
+    `grammar`: a `TokenGrammar` constraining every step (None = unconstrained, for benchmarks).
+    A row finishes when its grammar state accepts, when it reaches `stop_state` (stage 1: pass
+    ``grammar.mesh_start``), or (unconstrained) when it emits one of `stop_ids`. Returns, per row,
+    ``{"tokens": (T,) int64 numpy with the leading <bos>, "finished": bool}``.
+    """
+    s = sampling or SamplingConfig()
+    device = cond.device
+    b = cond.shape[0]
+    gen = None
+    if s.temperature > 0:
+        gen = torch.Generator(device=device)
+        gen.manual_seed(s.seed)
+    if grammar is not None:
+        allowed, next_state = grammar.torch_tables(device)  # (S, V) bool, (S, V) int64
+        accepting = torch.as_tensor(grammar.accepting, device=device)
+        if stop_state is not None:
+            accepting = accepting.clone()
+            accepting[stop_state] = True
+        state = torch.full((b,), grammar.start, dtype=torch.long, device=device)
+    stop = torch.tensor(list(stop_ids), dtype=torch.long, device=device)
+
+    cap = s.max_new_tokens
+    out = torch.full((b, cap + 1), -1, dtype=torch.long, device=device)  # per original row
+    out[:, 0] = bos_id
+    length = torch.ones(b, dtype=torch.long, device=device)
+    finished = torch.zeros(b, dtype=torch.bool, device=device)
+    rows = torch.arange(b, device=device)  # original index of each live row
+    if grammar is not None:
+        state = next_state[state, bos_id]
+    bos = torch.full((b,), bos_id, dtype=torch.long, device=device)
+
+    seq = bos[:, None]  # (B_live, t) only used without the cache
+    faces = num_faces
+    if s.use_cache:
+        logits, cache = decoder.prefill(seq, cond, capacity_tokens=cap + 1, num_faces=faces)
+    else:
+        logits = decoder(seq, cond, num_faces=faces)[0][:, -1]
+
+    for step in range(1, cap + 1):
+        logits = logits.float()
+        if grammar is not None:
+            logits = logits.masked_fill(~allowed[state], float("-inf"))
+        tok = _choose(logits, s, gen)  # (B_live,)
+        out[rows, step] = tok
+        length[rows] = step + 1
+        if grammar is not None:
+            state = next_state[state, tok]
+            done = accepting[state]
+        else:
+            done = (tok[:, None] == stop).any(-1) if stop.numel() else torch.zeros_like(tok, dtype=torch.bool)
+        if step == cap:
+            finished[rows] = done
+            break
+        if bool(done.any()):
+            finished[rows[done]] = True
+            keep = (~done).nonzero()[:, 0]
+            if keep.numel() == 0:
+                break
+            rows, tok = rows[keep], tok[keep]
+            cond = cond[keep]
+            faces = faces[keep] if faces is not None else None
+            if grammar is not None:
+                state = state[keep]
+            if s.use_cache:
+                cache.keep(keep)
+            else:
+                seq = seq[keep]
+        if s.use_cache:
+            logits = decoder.step(tok, cache)
+        else:
+            seq = torch.cat([seq, tok[:, None]], dim=1)
+            logits = decoder(seq, cond, num_faces=faces)[0][:, -1]
+
+    out, length, finished = out.cpu().numpy(), length.cpu().numpy(), finished.cpu().numpy()
+    return [{"tokens": out[i, : length[i]].copy(), "finished": bool(finished[i])} for i in range(b)]
+
+
+@dataclass
+class GeneratedObject:
+    tokens: np.ndarray  # (T,) int64, starting with <bos>
+    corners: np.ndarray | None  # (8, 3) pose corners in the normalized scene frame
+    vertices: np.ndarray | None  # (V, 3) canonical mesh (None in stage-1 mode or on failure)
+    faces: np.ndarray | None  # (F, 3)
+    error: str | None  # None when the sequence is complete and well formed
+
+
+@torch.no_grad()
+def generate_objects(model, batch: dict, tokenizer, sampling: SamplingConfig | None = None,
+                     stage1: bool = False, num_faces: torch.Tensor | None = None) -> list[GeneratedObject]:
+    """Encode `batch` and generate every object in one constrained batch; decode pose and mesh.
+
+    Face count is unknown at inference: the default `num_faces=None` uses embedding index 0.
+    """
+    s = sampling or SamplingConfig()
+    was_training = model.training
+    model.eval()
+    try:
+        cond = model.encode(batch)
+        g = tokenizer.grammar()
+        rows = generate_tokens(model.decoder, cond, tokenizer.bos_id, g, s,
+                               stop_state=g.mesh_start if stage1 else None, num_faces=num_faces)
+    finally:
+        model.train(was_training)
+    results = []
+    for r in rows:
+        parsed = parse_object_sequence(tokenizer, r["tokens"], stage1=stage1)
+        error = parsed.error
+        if not r["finished"]:
+            error = f"hit the max-token cap ({s.max_new_tokens} tokens)" + (f": {error}" if error else "")
+        verts = faces = None
+        if not stage1 and parsed.complete:
+            verts, faces = tokenizer.decode(parsed.mesh_tokens)
+        results.append(GeneratedObject(r["tokens"], parsed.corners, verts, faces, error))
+    return results

@@ -1,0 +1,97 @@
+"""The full PixARMesh model: image features -> point encoder -> context aggregation -> AR decoder.
+
+`PixARMesh.forward(batch)` takes the collate batch (the lead's contract: images, image_index,
+object_points/uv[/normals], scene_points/uv, tokens, types, num_faces, ...) and returns the losses;
+`encode(batch)` gives the decoder condition z_agg (B, L, latent_dim) that generation reuses.
+
+The frozen DINOv2 is kept outside the module tree (``self.image_encoder`` is a plain attribute):
+it has no entry in `parameters()` or `state_dict()`, so optimizers and checkpoints never see it;
+`_apply` forwards `.to()`, `.cuda()`, `.double()` and friends to it, so it still follows the device.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from pixarmesh.models.context import ContextAggregator
+from pixarmesh.models.decoder import Decoder, DecoderSpec
+from pixarmesh.models.image_encoder import ImageEncoder
+from pixarmesh.models.point_encoder import PointEncoder
+
+__all__ = ["PixARMesh", "build_model"]
+
+
+class PixARMesh(nn.Module):
+    def __init__(self, model_cfg, vocab_size: int, pad_id: int, point_normals: bool = False,
+                 pretrained_image_encoder: bool = True):
+        super().__init__()
+        m = model_cfg
+        self.cfg = m
+        self.point_normals = point_normals
+        img = None
+        if m.image_features:
+            img = ImageEncoder(m.image_encoder, m.image_channels, pretrained=pretrained_image_encoder)
+        object.__setattr__(self, "image_encoder", img)  # outside the module tree: frozen, never saved
+        self.point_encoder = PointEncoder(
+            m.encoder_width, m.encoder_heads, m.num_latents, m.latent_dim, m.fourier_frequencies,
+            m.encoder_self_layers, normals=point_normals,
+            image_channels=m.image_channels if m.image_features else None, ff_ratio=m.encoder_ff_ratio)
+        self.context = ContextAggregator(m.latent_dim, m.context_heads) if m.context_aggregation else None
+        self.decoder = Decoder(DecoderSpec(
+            vocab_size=vocab_size, n_layer=m.n_layer, n_embd=m.n_embd, n_head=m.n_head,
+            max_seq_len=m.max_seq_len, cond_dim=m.latent_dim, num_cond=m.num_latents,
+            conditioning=m.conditioning, mlp=m.mlp, mlp_ratio=m.mlp_ratio, max_faces=m.max_faces,
+            face_count_dropout=m.face_count_dropout, dropout=m.dropout, pad_id=pad_id))
+
+    def _apply(self, fn, *args, **kwargs):
+        super()._apply(fn, *args, **kwargs)
+        if self.image_encoder is not None:
+            self.image_encoder._apply(fn, *args, **kwargs)
+        return self
+
+    # --- conditioning ----------------------------------------------------------------------------
+    def image_features(self, images: torch.Tensor) -> torch.Tensor | None:
+        """(I, C, h, w) frozen DINOv2 map, or None when image features are switched off."""
+        if self.image_encoder is None:
+            return None
+        return self.image_encoder(images).to(self.point_encoder.input_proj.weight.dtype)
+
+    def encode(self, batch: dict) -> torch.Tensor:
+        """z_agg (B, num_latents, latent_dim) for the objects of `batch`."""
+        dtype = self.point_encoder.input_proj.weight.dtype
+        feat = self.image_features(batch["images"]) if self.image_encoder is not None else None
+        index = batch["image_index"]
+        normals = batch.get("object_normals") if self.point_normals else None
+        if self.point_normals and normals is None:
+            raise ValueError("the model expects object_normals (data.point_normals is on) but the batch has none")
+        z = self.point_encoder(batch["object_points"].to(dtype), normals, feat, index,
+                               batch.get("object_uv"))  # (B, L, D)
+        if self.context is None:
+            return z
+        n_img = batch["scene_points"].shape[0]
+        scene_index = torch.arange(n_img, device=index.device)
+        z_scene = self.point_encoder(batch["scene_points"].to(dtype), batch.get("scene_normals"), feat,
+                                     scene_index, batch.get("scene_uv"))  # (I, L, D)
+        return self.context(z, z_scene, index)
+
+    # --- training --------------------------------------------------------------------------------
+    def forward(self, batch: dict, return_logits: bool = False) -> dict:
+        """Next-token losses on ``batch["tokens"]``: loss, pose_loss, mesh_loss (+ counts, + logits)."""
+        cond = self.encode(batch)
+        tokens, types = batch["tokens"], batch["types"]
+        logits, losses = self.decoder(tokens[:, :-1], cond, targets=tokens[:, 1:], types=types[:, 1:],
+                                      num_faces=batch.get("num_faces"))
+        if return_logits:
+            losses["logits"] = logits
+        return losses
+
+
+def build_model(cfg, tokenizer=None, pretrained_image_encoder: bool = True) -> PixARMesh:
+    """The model a full `Config` describes (vocabulary from its tokenizer unless one is given)."""
+    if tokenizer is None:
+        from pixarmesh.tokenizers import tokenizer_from_config
+
+        tokenizer = tokenizer_from_config(cfg.tokenizer)
+    return PixARMesh(cfg.model, tokenizer.vocab_size, tokenizer.pad_id, point_normals=cfg.data.point_normals,
+                     pretrained_image_encoder=pretrained_image_encoder)

@@ -1,0 +1,115 @@
+"""Pixel-aligned point-cloud encoder: points (+ image features at their pixels) -> latent tokens.
+
+Per point: Fourier features of xyz (F frequencies 2^k * pi per axis, sin and cos, plus xyz itself:
+3 + 6F = 51 dims for F = 8), plus the normal when the data has normals, -> Linear(width). With
+`image_features`, the DINOv2 feature map is sampled bilinearly at the point's pixel
+(`grid_sample(align_corners=False)` on the padded image's normalized uv) and added through a learned
+Linear(C_img -> width). Then LayerNorm.
+
+Learned queries (num_latents, width) read the point features through one cross-attention block with
+a GEGLU feed-forward, optional self-attention layers follow (0 EdgeRunner, 8 BPT), and a final
+LayerNorm + Linear(width -> latent_dim) gives the latent code (B, num_latents, latent_dim).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+__all__ = ["FourierEmbedding", "PointEncoder", "GEGLU", "AttentionBlock", "sample_image_features"]
+
+
+class FourierEmbedding(nn.Module):
+    """xyz (..., 3) -> (..., 3 + 6F): [xyz, sin(2^k pi x), cos(2^k pi x)] per axis and frequency."""
+
+    def __init__(self, frequencies: int):
+        super().__init__()
+        self.register_buffer("freqs", (2.0 ** torch.arange(frequencies)) * math.pi, persistent=False)
+        self.out_dim = 3 + 6 * frequencies
+
+    def forward(self, xyz: torch.Tensor) -> torch.Tensor:
+        ang = (xyz[..., :, None] * self.freqs.to(xyz.dtype)).flatten(-2)  # (..., 3F) axis-major
+        return torch.cat([xyz, ang.sin(), ang.cos()], dim=-1)
+
+
+def sample_image_features(feat: torch.Tensor, image_index: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
+    """Bilinear features (B, N, C) at `uv` (B, N, 2) in [-1, 1] from `feat` (I, C, h, w) of each row's image."""
+    grid = uv[:, :, None, :].to(feat.dtype)  # (B, N, 1, 2)
+    rows = feat[image_index]  # (B, C, h, w)
+    out = F.grid_sample(rows, grid, mode="bilinear", padding_mode="border", align_corners=False)  # (B, C, N, 1)
+    return out[..., 0].transpose(1, 2)  # (B, N, C)
+
+
+class GEGLU(nn.Module):
+    """x -> Linear(x)·GELU(Linear(x)) -> Linear, hidden = ratio * width."""
+
+    def __init__(self, d: int, ratio: float = 4.0):
+        super().__init__()
+        hidden = int(round(d * ratio))
+        self.fc = nn.Linear(d, 2 * hidden)
+        self.proj = nn.Linear(hidden, d)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        a, g = self.fc(x).chunk(2, dim=-1)
+        return self.proj(a * F.gelu(g))
+
+
+class AttentionBlock(nn.Module):
+    """Pre-LN (cross- or self-) attention + GEGLU: x = x + attn(LN x, LN kv); x = x + ff(LN x)."""
+
+    def __init__(self, d: int, heads: int, ff_ratio: float, cross: bool):
+        super().__init__()
+        self.cross = cross
+        self.ln_q = nn.LayerNorm(d)
+        self.ln_kv = nn.LayerNorm(d) if cross else None
+        self.attn = nn.MultiheadAttention(d, heads, batch_first=True)
+        self.ln_ff = nn.LayerNorm(d)
+        self.ff = GEGLU(d, ff_ratio)
+
+    def forward(self, x: torch.Tensor, kv: torch.Tensor | None = None) -> torch.Tensor:
+        q = self.ln_q(x)
+        kv = self.ln_kv(kv) if self.cross else q
+        x = x + self.attn(q, kv, kv, need_weights=False)[0]
+        return x + self.ff(self.ln_ff(x))
+
+
+class PointEncoder(nn.Module):
+    def __init__(self, width: int, heads: int, num_latents: int, latent_dim: int, frequencies: int = 8,
+                 self_layers: int = 0, normals: bool = False, image_channels: int | None = None,
+                 ff_ratio: float = 4.0):
+        super().__init__()
+        self.fourier = FourierEmbedding(frequencies)
+        self.normals = normals
+        self.input_proj = nn.Linear(self.fourier.out_dim + (3 if normals else 0), width)
+        self.image_proj = nn.Linear(image_channels, width) if image_channels else None
+        self.ln_in = nn.LayerNorm(width)
+        self.queries = nn.Parameter(torch.randn(num_latents, width) * 0.02)
+        self.cross = AttentionBlock(width, heads, ff_ratio, cross=True)
+        self.layers = nn.ModuleList(AttentionBlock(width, heads, ff_ratio, cross=False) for _ in range(self_layers))
+        self.ln_out = nn.LayerNorm(width)
+        self.latent_proj = nn.Linear(width, latent_dim)
+
+    def forward(self, points: torch.Tensor, normals: torch.Tensor | None = None,
+                image_feat: torch.Tensor | None = None, image_index: torch.Tensor | None = None,
+                uv: torch.Tensor | None = None) -> torch.Tensor:
+        """`points` (B, N, 3) [+ `normals` (B, N, 3)], image map (I, C, h, w) + index (B,) + uv (B, N, 2)
+        -> latents (B, num_latents, latent_dim)."""
+        f = self.fourier(points)  # (B, N, 51)
+        if self.normals:
+            if normals is None:  # e.g. scene points: normals unknown, zero vector
+                normals = torch.zeros_like(points)
+            f = torch.cat([f, normals.to(f.dtype)], dim=-1)  # (B, N, 54)
+        x = self.input_proj(f)  # (B, N, W)
+        if self.image_proj is not None:
+            if image_feat is None or uv is None or image_index is None:
+                raise ValueError("image_features is on: the encoder needs the image feature map, uv and image_index")
+            x = x + self.image_proj(sample_image_features(image_feat, image_index, uv).to(x.dtype))
+        x = self.ln_in(x)
+        q = self.queries.to(x.dtype).expand(points.shape[0], -1, -1)  # (B, L, W)
+        z = self.cross(q, x)
+        for layer in self.layers:
+            z = layer(z)
+        return self.latent_proj(self.ln_out(z))  # (B, L, latent_dim)
