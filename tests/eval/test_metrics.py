@@ -73,3 +73,46 @@ def test_layout_matching_hand_worked():
     assert scene_layout_iou(pred, gt) == pytest.approx((1 + 1 / 3) / 2)
     assert scene_layout_iou(pred[:1], gt) == pytest.approx(0.5)  # the missing box counts as 0
     assert scene_layout_iou(np.zeros((0, 8, 3)), gt) == 0.0
+
+
+def _small_protocol():
+    from pixarmesh.schema import EvalConfig
+
+    return EvalConfig(points_per_mesh=800, fit_points=400, restarts=6, object_steps=60, scene_steps=80)
+
+
+def test_object_metrics_are_invariant_to_a_similarity_and_punish_failure():
+    from pixarmesh.eval.protocol import object_metrics
+
+    cfg = _small_protocol()
+    chair = trimesh.util.concatenate([
+        trimesh.creation.box(extents=[0.8, 0.1, 0.8]),
+        trimesh.creation.box(extents=[0.8, 0.9, 0.1], transform=trimesh.transformations.translation_matrix([0, 0.5, -0.35])),
+    ])
+    gt = (chair.vertices, chair.faces)
+    t = trimesh.transformations.rotation_matrix(0.9, [0, 1, 0]) @ trimesh.transformations.scale_matrix(1.7)
+    moved = (transform_points(t, chair.vertices), chair.faces)
+    identical = object_metrics(gt, gt, cfg)  # the floor: sampling noise of two independent samples
+    same = object_metrics(moved, gt, cfg)
+    assert same["cd"] < 1.1 * identical["cd"] and same["f_score"] > 0.95 * identical["f_score"]
+    other = trimesh.creation.icosphere(subdivisions=2)
+    worse = object_metrics((other.vertices, other.faces), gt, cfg)
+    assert worse["cd"] > 3 * same["cd"] and worse["f_score"] < same["f_score"]
+    failed = object_metrics(None, gt, cfg)
+    assert failed["failed"] and failed["f_score"] == 0.0 and failed["cd"] > worse["cd"]
+
+
+def test_scene_metrics_recover_a_scaled_shifted_scene():
+    from pixarmesh.eval.protocol import scene_metrics
+
+    cfg = _small_protocol()
+    a = trimesh.creation.box(extents=[1.0, 0.5, 0.6])
+    b = trimesh.creation.box(extents=[0.4, 1.0, 0.4], transform=trimesh.transformations.translation_matrix([1.5, 0.2, 0.3]))
+    gt = [(a.vertices, a.faces), (b.vertices, b.faces)]
+    t = trimesh.transformations.translation_matrix([0.3, -0.2, 2.0]) @ trimesh.transformations.scale_matrix(0.6)
+    pred = [(transform_points(t, v), f) for v, f in gt]
+    res = scene_metrics(pred, gt, cfg)
+    assert res["cd"] < 0.01 and res["cd_s"] < res["cd"] and res["f_score"] > 60
+    missing_one = scene_metrics(pred[:1], gt, cfg)
+    assert missing_one["f_score"] < res["f_score"]
+    assert scene_metrics([], gt, cfg)["f_score"] == 0.0

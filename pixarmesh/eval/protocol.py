@@ -1,0 +1,105 @@
+"""The evaluation protocol on meshes: object level and scene level (DESIGN §3, reference protocol).
+
+Object level: sample `points_per_mesh` surface points on the predicted and the GT canonical mesh,
+normalize each cloud independently (AABB centre at the origin, divided by its longest side), fit a
+7-DoF alignment of prediction onto GT on `fit_points` of them (`object_steps` Adam steps), then score
+all points: Chamfer distance and F-score.
+
+Scene level: compose the predicted objects and the GT objects into one mesh each, sample both,
+pre-align the prediction by the cube root of the oriented-box volume ratio and by the centroids, fit a
+7-DoF alignment (`scene_steps`), then score CD, CD-S (prediction -> GT only) and F-score.
+
+A missing or failed prediction is scored, not dropped: it counts as a prediction collapsed to a single
+point at the GT's AABB centre (F-score 0, a finite CD that grows with the object's size). The
+reference instead leaves such objects out of its averages; `EvalConfig.skip_failed` reproduces that,
+and the tables say so when it is on.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+
+from pixarmesh.eval.align import AlignSettings, align_7dof
+from pixarmesh.eval.metrics import chamfer_distance, chamfer_one_way, f_score
+from pixarmesh.geometry.boxes import transform_points
+from pixarmesh.schema import EvalConfig
+
+__all__ = ["sample_surface", "normalize_cloud", "object_metrics", "scene_metrics", "oriented_box_volume"]
+
+Mesh = tuple[np.ndarray, np.ndarray]  # (vertices (V, 3), faces (F, 3))
+
+
+def sample_surface(vertices: np.ndarray, faces: np.ndarray, count: int, seed: int) -> np.ndarray:
+    """(count, 3) points uniform over the surface area (seeded)."""
+    mesh = trimesh.Trimesh(np.asarray(vertices, np.float64), np.asarray(faces, np.int64), process=False)
+    if len(mesh.faces) == 0 or mesh.area <= 0:
+        raise ValueError("cannot sample a mesh without area")
+    return np.asarray(trimesh.sample.sample_surface(mesh, count, seed=seed)[0], dtype=np.float64)
+
+
+def normalize_cloud(points: np.ndarray) -> np.ndarray:
+    """Points with their AABB centred at the origin, divided by the AABB's longest side."""
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    extent = float((hi - lo).max())
+    return (points - (lo + hi) / 2) / (extent if extent > 0 else 1.0)
+
+
+def oriented_box_volume(points: np.ndarray) -> float:
+    """Volume of the minimum-volume oriented bounding box of `points` (trimesh)."""
+    _, extents = trimesh.bounds.oriented_bounds(np.asarray(points, np.float64))
+    return float(np.prod(np.maximum(extents, 1e-9)))
+
+
+def _scores(pred: np.ndarray, gt: np.ndarray, cfg: EvalConfig, one_way: bool) -> dict:
+    f, p, r = f_score(pred, gt, cfg.f_threshold)
+    out = {"cd": chamfer_distance(pred, gt), "f_score": f, "precision": p, "recall": r,
+           "f_score_loose": f_score(pred, gt, cfg.f_threshold_loose)[0]}
+    if one_way:
+        out["cd_s"] = chamfer_one_way(pred, gt)
+    return out
+
+
+def _collapsed(gt: np.ndarray) -> np.ndarray:
+    lo, hi = gt.min(axis=0), gt.max(axis=0)
+    return ((lo + hi) / 2)[None]  # (1, 3)
+
+
+def _settings(cfg: EvalConfig, steps: int, seed: int) -> AlignSettings:
+    return AlignSettings(restarts=cfg.restarts, steps=steps, lr=cfg.align_lr, seed=seed)
+
+
+def object_metrics(pred: Mesh | None, gt: Mesh, cfg: EvalConfig, seed: int = 0, device=None) -> dict:
+    """CD / F-score of one predicted canonical mesh against its GT (None: a failed prediction)."""
+    gt_pts = normalize_cloud(sample_surface(*gt, cfg.points_per_mesh, seed=cfg.seed + seed))
+    if pred is None:
+        return {**_scores(_collapsed(gt_pts), gt_pts, cfg, one_way=False), "failed": True}
+    pred_pts = normalize_cloud(sample_surface(*pred, cfg.points_per_mesh, seed=cfg.seed + seed + 1))
+    rng = np.random.default_rng([cfg.seed, seed])
+    k = min(cfg.fit_points, cfg.points_per_mesh)
+    fit = align_7dof(pred_pts[rng.choice(len(pred_pts), k, replace=False)],
+                     gt_pts[rng.choice(len(gt_pts), k, replace=False)],
+                     _settings(cfg, cfg.object_steps, cfg.seed + seed), device=device)
+    return {**_scores(transform_points(fit.transform, pred_pts), gt_pts, cfg, one_way=False), "failed": False}
+
+
+def _compose(meshes: list[Mesh]) -> Mesh:
+    vs, fs, offset = [], [], 0
+    for v, f in meshes:
+        vs.append(np.asarray(v, np.float64))
+        fs.append(np.asarray(f, np.int64) + offset)
+        offset += len(v)
+    return np.concatenate(vs), np.concatenate(fs)
+
+
+def scene_metrics(pred: list[Mesh], gt: list[Mesh], cfg: EvalConfig, seed: int = 0, device=None) -> dict:
+    """CD / CD-S / F-score of a composed predicted scene against the GT scene (meshes in any frames)."""
+    gt_pts = sample_surface(*_compose(gt), cfg.points_per_mesh, seed=cfg.seed + seed)
+    pred = [m for m in pred if m is not None and len(m[1])]
+    if not pred:
+        return {**_scores(_collapsed(gt_pts), gt_pts, cfg, one_way=True), "failed": True}
+    pred_pts = sample_surface(*_compose(pred), cfg.points_per_mesh, seed=cfg.seed + seed + 1)
+    scale = (oriented_box_volume(gt_pts) / oriented_box_volume(pred_pts)) ** (1 / 3)
+    pre = (pred_pts - pred_pts.mean(axis=0)) * scale + gt_pts.mean(axis=0)
+    fit = align_7dof(pre, gt_pts, _settings(cfg, cfg.scene_steps, cfg.seed + seed), device=device)
+    return {**_scores(transform_points(fit.transform, pre), gt_pts, cfg, one_way=True), "failed": False}
