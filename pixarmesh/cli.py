@@ -36,6 +36,14 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("demo", help="run the pipeline on the embedded toy world (what `make demo` runs)")
     p.add_argument("--out", default="runs/demo", help="output folder")
     p.set_defaults(func=_run_demo)
+
+    p = sub.add_parser("make-toy-data", help="write a procedural toy world in the packed 3D-FRONT schema")
+    p.add_argument("--out", required=True, help="output folder (packed/, meshes/, meta/, pred/; replaced atomically)")
+    p.add_argument("--scenes", type=int, default=20, help="rooms to generate (one image each)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (same seed, same arrays)")
+    p.add_argument("--height", type=int, default=484, help="image height in pixels")
+    p.add_argument("--width", type=int, default=648, help="image width in pixels")
+    p.set_defaults(func=_run_make_toy_data)
     return parser
 
 
@@ -70,6 +78,20 @@ def _run_demo(args: argparse.Namespace) -> int:
     from pixarmesh.demo import run_demo
 
     return run_demo(args.out)
+
+
+def _run_make_toy_data(args: argparse.Namespace) -> int:
+    import json
+
+    from pixarmesh.data.toy import generate_toy_world
+
+    try:
+        summary = generate_toy_world(args.out, args.scenes, args.seed, args.height, args.width)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(json.dumps(summary, indent=1))
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:

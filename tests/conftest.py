@@ -18,3 +18,17 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if "gpu" in item.keywords:
             item.add_marker(skip)
+
+
+# --- the toy world, generated once per test session (shared by the data, preprocess, train ... tests) ---
+TOY_SCENES, TOY_SEED, TOY_HEIGHT, TOY_WIDTH = 6, 7, 72, 96
+
+
+@pytest.fixture(scope="session")
+def toy_world(tmp_path_factory):
+    """Path of a tiny toy world (6 rooms at 72 x 96: 4 train, 1 val, 1 test) written by the generator."""
+    from pixarmesh.data.toy import generate_toy_world
+
+    root = tmp_path_factory.mktemp("toy") / "world"
+    generate_toy_world(root, TOY_SCENES, TOY_SEED, TOY_HEIGHT, TOY_WIDTH)
+    return root

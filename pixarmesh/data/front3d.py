@@ -1,0 +1,262 @@
+"""Reader for the packed 3D-FRONT schema (and the toy world, which writes the same schema).
+
+`PackedReader(root)` opens `root/packed` (a `save_to_disk` DatasetDict, or parquet files named
+`<split>-*.parquet` / `<split>/*.parquet`) or such a folder directly, and gives per split:
+
+- `record(split, i)` -> `ImageRecord` with decoded arrays (depth in metres, panoptic class and
+  instance maps, the camera, the objects; GT meshes only with `with_meshes=True`);
+- `object_table(split)`: the small per-object columns of every row, read through pyarrow without
+  touching the heavy mesh columns;
+- `eval_subset(name)`: the image ids of `meta/test_obj.jsonl` / `meta/test_scene.jsonl`;
+- `pred_depth(uid)` and `pred_masks(uid)`: the predicted inputs under `root/pred/`.
+
+Every problem with a file raises `DataError` naming the file and what is wrong.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from pixarmesh.data.schema import (ANNOTATIONS_FILE, MASKS_FILE, decode_depth, decode_panoptic, decode_pred_depth)
+
+__all__ = ["PackedReader", "ImageRecord", "ObjectRecord", "DataError", "PredMasks", "read_ply"]
+
+SMALL_OBJECT_FIELDS = ("bounds", "transforms", "model_ids", "inst_ids")
+
+
+class DataError(ValueError):
+    """A data file is missing or malformed; the message names the file and the problem."""
+
+
+@dataclass
+class ObjectRecord:
+    inst_id: int
+    model_id: str
+    bounds: np.ndarray  # (2, 3) local AABB
+    transform: np.ndarray  # (4, 4) local -> world
+    vertices: np.ndarray | None = None  # (V, 3) local, only with_meshes
+    faces: np.ndarray | None = None  # (F, 3)
+
+
+@dataclass
+class ImageRecord:
+    uid: str
+    scene_id: str
+    image: np.ndarray  # (H, W, 3) uint8
+    depth_raw: np.ndarray  # (H, W) uint8 packed
+    depth: np.ndarray  # (H, W) float32 metres, NaN invalid
+    K: np.ndarray  # (3, 3)
+    wrd2cam_rect: np.ndarray  # (4, 4)
+    rect_inv: np.ndarray  # (3, 3)
+    classes: np.ndarray  # (H, W) int64 panoptic class (0 = none)
+    instances: np.ndarray  # (H, W) int64 panoptic instance
+    objects: list[ObjectRecord] = field(default_factory=list)
+
+    def object_mask(self, inst_id: int) -> np.ndarray:
+        """(H, W) bool pixels of furniture instance `inst_id` (class 1..11)."""
+        return (self.instances == inst_id) & (self.classes >= 1) & (self.classes < 12)
+
+    def object_class(self, inst_id: int) -> int:
+        """The panoptic class of an instance (the most frequent over its pixels; 0 when not visible)."""
+        c = self.classes[self.object_mask(inst_id)]
+        return int(np.bincount(c).argmax()) if c.size else 0
+
+
+@dataclass
+class PredMasks:
+    masks: np.ndarray  # (K, H, W) bool
+    objects: list[dict]  # annotations (index, label, class_id, score, box)
+
+
+def _array(value, shape: tuple, what: str, where: str) -> np.ndarray:
+    a = np.asarray(value, dtype=np.float64)
+    if a.shape != shape:
+        raise DataError(f"{where}: {what} has shape {a.shape}, expected {shape}")
+    if not np.isfinite(a).all():
+        raise DataError(f"{where}: {what} contains NaN or infinite values")
+    return a
+
+
+def read_ply(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """(vertices (V, 3) float64, faces (F, 3) int64) of a triangle mesh file, or `DataError`."""
+    import trimesh
+
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"{path}: mesh file not found")
+    try:
+        mesh = trimesh.load(path, process=False, force="mesh")
+    except Exception as e:  # trimesh raises many types on bad files
+        raise DataError(f"{path}: cannot read mesh ({e})") from e
+    v, f = np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)
+    if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
+        raise DataError(f"{path}: not a non-empty triangle mesh (vertices {v.shape}, faces {f.shape})")
+    return v, f
+
+
+class PackedReader:
+    """The packed dataset under `root` (a dataset root holding `packed/`, or the packed folder itself)."""
+
+    def __init__(self, root: str | Path):
+        self.root = Path(root)
+        packed = self.root / "packed"
+        if not packed.exists():
+            packed = self.root
+            self.root = self.root.parent if (self.root.parent / "meta").exists() else self.root
+        self.packed_path = packed
+        self._splits = self._open(packed)
+        self._tables: dict[str, dict] = {}
+
+    @staticmethod
+    def _open(path: Path) -> dict:
+        import datasets
+
+        datasets.disable_progress_bars()
+        if not path.exists():
+            raise DataError(f"{path}: packed dataset folder not found")
+        if (path / "dataset_dict.json").exists():
+            try:
+                return dict(datasets.load_from_disk(str(path)))
+            except Exception as e:
+                raise DataError(f"{path}: cannot load the saved DatasetDict ({e})") from e
+        files: dict[str, list[str]] = {}
+        for p in sorted(path.rglob("*.parquet")):
+            split = p.parent.name if p.parent != path else p.name.split("-")[0].split(".")[0]
+            files.setdefault(split, []).append(str(p))
+        if not files:
+            raise DataError(f"{path}: neither a save_to_disk DatasetDict nor parquet files")
+        try:
+            return {s: datasets.Dataset.from_parquet(fs) for s, fs in files.items()}
+        except Exception as e:
+            raise DataError(f"{path}: cannot read parquet files ({e})") from e
+
+    # --- rows -------------------------------------------------------------------------------------
+    @property
+    def splits(self) -> list[str]:
+        return sorted(self._splits)
+
+    def split(self, name: str):
+        if name not in self._splits:
+            raise DataError(f"{self.packed_path}: no split {name!r} (have {', '.join(self.splits)})")
+        return self._splits[name]
+
+    def __len__(self) -> int:
+        return sum(len(d) for d in self._splits.values())
+
+    def num_rows(self, split: str) -> int:
+        return len(self.split(split))
+
+    def object_table(self, split: str) -> dict:
+        """Per row: {"uid": [...], "inst_ids", "model_ids", "bounds", "transforms"} (lists), cached.
+
+        Read column-wise through pyarrow, so the heavy `vertices` / `faces` lists are never converted.
+        """
+        if split not in self._tables:
+            table = self.split(split).data.table
+            objects = table.column("objects").combine_chunks()
+            out = {"uid": table.column("uid").to_pylist()}
+            for name in SMALL_OBJECT_FIELDS:
+                out[name] = objects.field(name).to_pylist()
+            self._tables[split] = out
+        return self._tables[split]
+
+    def record(self, split: str, index: int, with_meshes: bool = False) -> ImageRecord:
+        ds = self.split(split)
+        if not 0 <= index < len(ds):
+            raise IndexError(f"row {index} out of range for split {split!r} ({len(ds)} rows)")
+        cols = [c for c in ds.column_names if c != "objects"]
+        row = ds.select_columns(cols)[index]  # python format: images as PIL, matrices as float64 lists
+        where = f"{self.packed_path} [{split}] row {index}"
+        try:
+            image = np.asarray(row["image"])
+            if image.ndim == 2:
+                image = np.repeat(image[..., None], 3, axis=2)
+            image = image[..., :3].astype(np.uint8)
+            depth_raw = np.asarray(row["depth"])
+            depth_raw = depth_raw[..., 0] if depth_raw.ndim == 3 else depth_raw
+            depth = decode_depth(depth_raw)
+            classes, instances = decode_panoptic(row["panoptic_mask"])
+        except (ValueError, KeyError) as e:
+            raise DataError(f"{where}: {e}") from e
+        if depth.shape != image.shape[:2] or classes.shape != image.shape[:2]:
+            raise DataError(f"{where}: image {image.shape[:2]}, depth {depth.shape} and panoptic mask "
+                            f"{classes.shape} sizes differ")
+        table = self.object_table(split)
+        objects = [ObjectRecord(int(i), str(m), _array(b, (2, 3), "bounds", where), _array(t, (4, 4), "transform", where))
+                   for i, m, b, t in zip(table["inst_ids"][index], table["model_ids"][index],
+                                         table["bounds"][index], table["transforms"][index], strict=True)]
+        if with_meshes:
+            obj = ds.select_columns(["objects"]).with_format("numpy")[index]["objects"]
+            for o, v, f in zip(objects, obj["vertices"], obj["faces"], strict=True):
+                o.vertices = np.asarray(np.stack(v) if v.dtype == object else v, np.float64)
+                o.faces = np.asarray(np.stack(f) if f.dtype == object else f, np.int64)
+        return ImageRecord(
+            uid=str(row["uid"]), scene_id=str(row["scene_id"]), image=image, depth_raw=depth_raw, depth=depth,
+            K=_array(row["K"], (3, 3), "K", where), wrd2cam_rect=_array(row["wrd2cam_rect"], (4, 4), "wrd2cam_rect", where),
+            rect_inv=_array(row["rect_inv"], (3, 3), "rect_inv", where), classes=classes, instances=instances,
+            objects=objects)
+
+    def index_of(self, split: str, uid: str) -> int:
+        uids = self.object_table(split)["uid"]
+        try:
+            return uids.index(uid)
+        except ValueError:
+            raise DataError(f"{self.packed_path} [{split}]: no image {uid!r}") from None
+
+    # --- side files -------------------------------------------------------------------------------
+    def eval_subset(self, name: str) -> list[dict]:
+        """Lines of `meta/<name>.jsonl` (e.g. "test_obj", "test_scene"): {"image_id", "width", "height"}."""
+        path = self.root / "meta" / f"{name}.jsonl"
+        if not path.is_file():
+            raise DataError(f"{path}: evaluation subset file not found")
+        out = []
+        for n, line in enumerate(path.read_text().splitlines(), 1):
+            if not line.strip():
+                continue
+            try:
+                item = json.loads(line)
+                out.append({"image_id": str(item["image_id"]), "width": int(item["width"]),
+                            "height": int(item["height"])})
+            except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
+                raise DataError(f"{path}:{n}: bad subset line ({e})") from e
+        return out
+
+    def pred_depth(self, uid: str) -> np.ndarray:
+        """(H, W) float32 metres from `pred/depth/{uid}.png` (16-bit, v / 65535 * 20; 0 -> NaN)."""
+        import cv2
+
+        path = self.root / "pred" / "depth" / f"{uid}.png"
+        if not path.is_file():
+            raise DataError(f"{path}: predicted depth not found")
+        v = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if v is None or v.ndim != 2 or v.dtype != np.uint16:
+            raise DataError(f"{path}: expected a 16-bit single-channel PNG")
+        return decode_pred_depth(v)
+
+    def pred_masks(self, uid: str) -> PredMasks:
+        """Predicted masks and their annotations from `pred/masks/{uid}/`."""
+        folder = self.root / "pred" / "masks" / uid
+        mpath, apath = folder / MASKS_FILE, folder / ANNOTATIONS_FILE
+        for p in (mpath, apath):
+            if not p.is_file():
+                raise DataError(f"{p}: predicted mask file not found")
+        try:
+            with np.load(mpath) as z:
+                masks = np.asarray(z["masks"]).astype(bool)
+        except Exception as e:
+            raise DataError(f"{mpath}: cannot read masks ({e})") from e
+        if masks.ndim != 3:
+            raise DataError(f"{mpath}: masks must be (K, H, W), got shape {masks.shape}")
+        try:
+            ann = json.loads(apath.read_text())
+            objects = list(ann["objects"])
+        except (json.JSONDecodeError, KeyError, TypeError) as e:
+            raise DataError(f"{apath}: bad annotations ({e})") from e
+        for o in objects:
+            if not 0 <= int(o.get("index", -1)) < len(masks):
+                raise DataError(f"{apath}: annotation index {o.get('index')} out of range for {len(masks)} masks")
+        return PredMasks(masks, objects)
