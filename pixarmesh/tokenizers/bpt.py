@@ -180,20 +180,28 @@ class BPTTokenizer(MeshTokenizer):
 
 
 def _as_int64(tokens) -> np.ndarray:
-    """Any integer sequence as a flat int64 array; ids that do not fit become -1 (ignored)."""
+    """Any integer sequence (list, array, tensor) as a flat int64 array; ids that do not fit in
+    int64 or are not integers become -1, which every parser ignores."""
     try:
         arr = np.asarray(tokens)
-        if arr.dtype == object or not (np.issubdtype(arr.dtype, np.integer) or arr.dtype == bool):
-            raise TypeError
-        if arr.dtype == np.uint64:
-            arr = np.where(arr > np.iinfo(np.int64).max, -1, arr.astype(np.int64))
-        return np.ascontiguousarray(arr.astype(np.int64).ravel())
-    except (TypeError, ValueError, OverflowError):
-        out = []
-        for t in np.asarray(tokens, dtype=object).ravel():
-            try:
-                v = int(t)
-            except (TypeError, ValueError, OverflowError):
-                v = -1
-            out.append(v if -(2 ** 63) <= v < 2 ** 63 else -1)
-        return np.asarray(out, dtype=np.int64)
+        if arr.dtype == bool or np.issubdtype(arr.dtype, np.signedinteger):
+            return np.ascontiguousarray(arr.astype(np.int64).ravel())
+        if np.issubdtype(arr.dtype, np.unsignedinteger):
+            big = arr > np.iinfo(np.int64).max
+            fits = np.where(big, 0, arr).astype(np.int64)
+            return np.ascontiguousarray(np.where(big, -1, fits).ravel())
+        items = arr.ravel().tolist()
+    except Exception:  # e.g. a tensor on an accelerator or a ragged list: go item by item
+        try:
+            items = list(tokens)
+        except Exception:
+            return np.zeros(0, np.int64)
+    return np.asarray([_one_id(t) for t in items], dtype=np.int64)
+
+
+def _one_id(t) -> int:
+    try:
+        v = int(t)
+    except Exception:
+        return -1
+    return v if -(2 ** 63) <= v < 2 ** 63 else -1

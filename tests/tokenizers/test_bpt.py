@@ -330,7 +330,7 @@ def test_fuzzed_streams_decode(tok):
     rng = np.random.default_rng(0)
     m = trimesh.creation.icosphere(subdivisions=1)
     valid = tok.encode(m.vertices * 0.9, m.faces)
-    for i in range(5000):  # x 2 modes = 10,000 streams
+    for i in range(10_000):  # per mode
         kind = i % 5
         if kind == 0:  # anything in the vocabulary
             t = rng.integers(0, tok.vocab_size, rng.integers(0, 300))
@@ -349,7 +349,8 @@ def test_fuzzed_streams_decode(tok):
             t = rng.choice(pool, rng.integers(0, 100))
         _check_decoded(tok, *tok.decode(t))
     for odd in ([], [2 ** 70, -(2 ** 70), 5], np.array([2 ** 63, 2 ** 64 - 1], np.uint64), np.zeros((3, 4), int),
-                [1.0, 600.0, 600.0, 700.0], np.array([True, False])):
+                [1.0, 600.0, 600.0, 700.0], np.array([True, False]), [[1, 2], [3]], [None, "x", 1e300],
+                np.array([np.nan, np.inf, 600.0])):
         _check_decoded(tok, *tok.decode(odd))
 
 
