@@ -44,6 +44,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--height", type=int, default=484, help="image height in pixels")
     p.add_argument("--width", type=int, default=648, help="image width in pixels")
     p.set_defaults(func=_run_make_toy_data)
+
+    p = sub.add_parser("preprocess", help="high-poly meshes -> artist-compatible meshes + records (merge, planar + quadric decimation, Hausdorff selection)")
+    p.add_argument("input", help="folder of meshes (recursive: .obj .ply .glb .off) or a list file (one path per line)")
+    p.add_argument("--out", required=True, help="output folder: <rel>/<stem>.ply + .json per mesh, summary.json")
+    p.add_argument("--workers", type=int, default=1, help="worker processes")
+    p.add_argument("--max-tokens", type=int, default=None, help="reject meshes that need more tokens under any configured tokenizer")
+    p.add_argument("--tokenizers", default="edgerunner,bpt", help="comma-separated tokenizers to count tokens with ('' for none)")
+    p.add_argument("--tau", type=float, default=0.01, help="Hausdorff threshold of the selection rule (canonical frame)")
+    p.add_argument("--qs", default="128,256,512,1024", help="comma-separated quantization levels q (merge distance 1/q)")
+    p.add_argument("--targets", default="800,2000,4000", help="comma-separated face targets of the quadric collapse")
+    p.add_argument("--hausdorff-samples", type=int, default=20000, help="face samples per direction of the Hausdorff distance")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_run_preprocess)
     return parser
 
 
@@ -91,6 +104,38 @@ def _run_make_toy_data(args: argparse.Namespace) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(json.dumps(summary, indent=1))
+    return 0
+
+
+def _run_preprocess(args: argparse.Namespace) -> int:
+    import json
+    import logging
+
+    from pixarmesh.preprocess import run_preprocess
+
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        ints = {k: tuple(int(x) for x in getattr(args, k).split(",") if x.strip()) for k in ("qs", "targets")}
+    except ValueError as e:
+        print(f"error: --qs/--targets must be comma-separated integers ({e})", file=sys.stderr)
+        return 2
+    tokenizers = tuple(x.strip() for x in args.tokenizers.split(",") if x.strip())
+    from pixarmesh.tokenizers import available_tokenizers
+
+    unknown = [t for t in tokenizers if t not in available_tokenizers()]
+    if unknown or not ints["qs"] or not ints["targets"]:
+        print(f"error: need at least one q and one target; unknown tokenizers: {unknown}", file=sys.stderr)
+        return 2
+    try:
+        summary = run_preprocess(
+            args.input, args.out, workers=args.workers, max_tokens=args.max_tokens, progress=not args.no_progress,
+            tokenizers=tokenizers, tau=args.tau, hausdorff_samples=args.hausdorff_samples, **ints,
+        )
+    except FileNotFoundError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    brief = {k: summary[k] for k in ("total", "ok", "rejected", "failed", "skipped")}
+    print(json.dumps({**brief, "faces_mean": summary["faces"].get("mean"), "summary": f"{args.out}/summary.json"}))
     return 0
 
 

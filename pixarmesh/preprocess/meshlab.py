@@ -1,0 +1,98 @@
+"""The pymeshlab steps: vertex merging, quadric edge collapse and the Hausdorff distance.
+
+Filter names and parameters are those of the installed pymeshlab (2025.7: `meshing_merge_close_vertices`,
+`meshing_decimation_quadric_edge_collapse`, `get_hausdorff_distance`, `PureValue`). Every function
+takes and returns plain arrays: (vertices (V, 3) float64, faces (F, 3) int64).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pymeshlab
+
+__all__ = ["merge_close_vertices", "bulk_reduce", "quadric_decimate", "hausdorff_distance", "clean"]
+
+# fast-simplification does the bulk of a large reduction, down to this many faces (or to PRE_FACTOR x
+# the target, whichever is larger); pymeshlab's better-placed collapses do the rest. Measured on 60k-130k
+# face marching-cubes shapes: same Hausdorff distance as pymeshlab alone (within +-15 %), ~8x faster.
+PRE_FACTOR = 5
+
+
+def _meshset(vertices: np.ndarray, faces: np.ndarray) -> pymeshlab.MeshSet:
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(np.asarray(vertices, np.float64), np.asarray(faces, np.int32)))
+    return ms
+
+
+def _arrays(ms: pymeshlab.MeshSet) -> tuple[np.ndarray, np.ndarray]:
+    m = ms.current_mesh()
+    return np.asarray(m.vertex_matrix(), np.float64), np.asarray(m.face_matrix(), np.int64)
+
+
+def _clean(ms: pymeshlab.MeshSet) -> None:
+    ms.meshing_remove_null_faces()
+    ms.meshing_remove_duplicate_faces()
+    ms.meshing_remove_unreferenced_vertices()
+
+
+def clean(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Drop zero-area and duplicate faces and unreferenced vertices."""
+    ms = _meshset(vertices, faces)
+    _clean(ms)
+    return _arrays(ms)
+
+
+def merge_close_vertices(vertices: np.ndarray, faces: np.ndarray, distance: float) -> tuple[np.ndarray, np.ndarray]:
+    """Merge vertices closer than `distance` (absolute units), then clean."""
+    ms = _meshset(vertices, faces)
+    ms.meshing_merge_close_vertices(threshold=pymeshlab.PureValue(distance))
+    _clean(ms)
+    return _arrays(ms)
+
+
+def bulk_reduce(vertices: np.ndarray, faces: np.ndarray, target: int) -> tuple[np.ndarray, np.ndarray]:
+    """fast-simplification down to max(PRE_FACTOR * target, 20000) faces; smaller meshes pass through."""
+    v, f = np.asarray(vertices, np.float64), np.asarray(faces, np.int64)
+    keep = max(PRE_FACTOR * int(target), 20000)
+    if len(f) <= keep:
+        return v, f
+    import fast_simplification
+
+    v, f = fast_simplification.simplify(v, f, target_count=keep)
+    return np.asarray(v, np.float64), np.asarray(f, np.int64)
+
+
+def quadric_decimate(vertices: np.ndarray, faces: np.ndarray, target: int) -> tuple[np.ndarray, np.ndarray]:
+    """Quadric-error edge collapse to at most `target` faces (a mesh already there is returned cleaned).
+
+    Large inputs first go through `bulk_reduce`; pymeshlab then collapses with optimal placement,
+    normal and boundary preservation and its planar quadric (flat regions stay flat).
+    """
+    v, f = bulk_reduce(vertices, faces, target)
+    ms = _meshset(v, f)
+    if len(f) > target:
+        ms.meshing_decimation_quadric_edge_collapse(
+            targetfacenum=int(target), qualitythr=0.3, preserveboundary=True, boundaryweight=1.0,
+            preservenormal=True, optimalplacement=True, planarquadric=True, autoclean=True,
+        )
+    _clean(ms)
+    return _arrays(ms)
+
+
+def hausdorff_distance(
+    a_vertices: np.ndarray, a_faces: np.ndarray, b_vertices: np.ndarray, b_faces: np.ndarray, samples: int = 20000
+) -> float:
+    """Symmetric Hausdorff distance: the max of both one-sided distances, each sampled at the sampled
+    mesh's vertices plus `samples` points on its faces (no distance cap)."""
+    ms = _meshset(a_vertices, a_faces)
+    ms.add_mesh(pymeshlab.Mesh(np.asarray(b_vertices, np.float64), np.asarray(b_faces, np.int32)))
+    both = np.concatenate([np.asarray(a_vertices, np.float64), np.asarray(b_vertices, np.float64)])  # (Va+Vb, 3)
+    cap = 2.0 * float(np.linalg.norm(both.max(axis=0) - both.min(axis=0))) + 1.0  # beyond any distance
+    out = 0.0
+    for sampled, target in ((0, 1), (1, 0)):
+        r = ms.get_hausdorff_distance(
+            sampledmesh=sampled, targetmesh=target, samplevert=True, sampleedge=False, sampleface=True,
+            samplenum=int(samples), maxdist=pymeshlab.PureValue(cap),
+        )
+        out = max(out, float(r["max"]))
+    return out

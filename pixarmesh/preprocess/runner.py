@@ -1,0 +1,226 @@
+"""Preprocess many meshes: discovery, a process pool with a progress bar, resume, summary.
+
+For an input `ROOT/<rel>/<stem>.<ext>` the run writes `OUT/<rel>/<stem>.ply` (chosen mesh, canonical
+frame) and then `OUT/<rel>/<stem>.json` (its record); a mesh rejected by `max_tokens` gets only
+`OUT/<rel>/<stem>.rejected.json`. A mesh with either JSON is finished and skipped on a rerun. A bad
+input (unreadable, empty, non-finite, no faces, or a crash while processing it) is logged and counted
+in `OUT/summary.json` and writes nothing, so a rerun tries it again. All files are written atomically.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import multiprocessing
+import os
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pixarmesh.io import atomic_write_text
+from pixarmesh.preprocess.mesh_io import MESH_SUFFIXES
+
+__all__ = ["run_preprocess", "discover_inputs", "Job"]
+
+log = logging.getLogger("pixarmesh.preprocess")
+
+
+@dataclass(frozen=True)
+class Job:
+    source: str  # input mesh path
+    ply: str  # OUT/<rel>/<stem>.ply
+    record: str  # OUT/<rel>/<stem>.json
+    rejected: str  # OUT/<rel>/<stem>.rejected.json
+
+
+def discover_inputs(inputs, out: Path | None = None) -> tuple[Path, list[Path]]:
+    """(root, mesh paths): a folder searched recursively, a list file (one path per line, blank lines
+    and `#` comments skipped, relative paths from the list's folder), or a list of paths. Files under
+    `out` are never inputs (an output folder inside the input folder)."""
+    if isinstance(inputs, (list, tuple)):
+        paths = [Path(p) for p in inputs]
+        root = None
+    else:
+        src = Path(inputs)
+        if src.is_dir():
+            paths = sorted(p for p in src.rglob("*") if p.is_file() and p.suffix.lower() in MESH_SUFFIXES)
+            root = src
+        elif src.is_file():
+            lines = src.read_text().splitlines()
+            paths = [Path(s.strip()) for s in lines if s.strip() and not s.strip().startswith("#")]
+            paths = [p if p.is_absolute() else src.parent / p for p in paths]
+            root = None
+        else:
+            raise FileNotFoundError(f"{src}: input is neither a folder nor a list file")
+    paths = [p.resolve() for p in paths]
+    if out is not None:
+        out_abs = Path(out).resolve()
+        paths = [p for p in paths if out_abs not in p.parents]
+    if root is None:
+        root = Path(os.path.commonpath([str(p.parent) for p in paths])) if paths else Path.cwd()
+    return root.resolve(), paths
+
+
+def _jobs(root: Path, paths: list[Path], out: Path) -> tuple[list[Job], list[dict]]:
+    jobs, failures, seen = [], [], {}
+    for p in paths:
+        rel = p.relative_to(root).with_suffix("")
+        key = str(rel)
+        if key in seen:
+            failures.append({"source": str(p), "reason": f"output name {key} already used by {seen[key]}"})
+            continue
+        seen[key] = str(p)
+        base = out / rel
+        jobs.append(Job(str(p), f"{base}.ply", f"{base}.json", f"{base}.rejected.json"))
+    return jobs, failures
+
+
+def _process_job(job: Job, options: dict) -> dict:
+    """Worker: one mesh file -> its outputs. Never raises for a bad mesh; returns the outcome."""
+    from pixarmesh.preprocess.mesh_io import load_mesh, write_ply
+    from pixarmesh.preprocess.pipeline import process_mesh
+
+    try:
+        vertices, faces = load_mesh(job.source)
+        record, (v, f) = process_mesh(vertices, faces, **options)
+    except Exception as e:  # bad input or a failing step: count it, keep the run going
+        reason = str(e) if isinstance(e, ValueError) else f"{type(e).__name__}: {e}"
+        if not reason.startswith(job.source):
+            reason = f"{job.source}: {reason}"
+        return {"source": job.source, "status": "failed", "reason": reason}
+    record = {"source": job.source, **record}
+    if record["status"] == "ok":
+        write_ply(job.ply, v, f)
+        atomic_write_text(job.record, json.dumps(record, indent=1))
+    else:
+        atomic_write_text(job.rejected, json.dumps(record, indent=1))
+    return {"source": job.source, "status": record["status"], "record": record}
+
+
+def _finished(job: Job) -> dict | None:
+    for path in (job.record, job.rejected):
+        if os.path.exists(path):
+            try:
+                record = json.loads(Path(path).read_text())
+            except (OSError, ValueError):
+                return None  # unreadable record: process again
+            return {"source": job.source, "status": record.get("status", "ok"), "record": record}
+    return None
+
+
+def _stats(values: list[float]) -> dict:
+    if not values:
+        return {"count": 0}
+    a = np.asarray(values, np.float64)
+    pct = np.percentile(a, [5, 25, 50, 75, 95])
+    return {
+        "count": int(a.size), "mean": float(a.mean()), "min": float(a.min()),
+        **{f"p{k}": float(x) for k, x in zip((5, 25, 50, 75, 95), pct)}, "max": float(a.max()),
+    }
+
+
+def _summary(outcomes: list[dict], failures: list[dict], skipped: int, elapsed: float, info: dict) -> dict:
+    n_unassigned = len(failures)  # inputs that never became a job (output name collisions)
+    ok = [o["record"] for o in outcomes if o["status"] == "ok"]
+    rejected = [o for o in outcomes if o["status"] == "rejected"]
+    failures = failures + [{"source": o["source"], "reason": o["reason"]} for o in outcomes if o["status"] == "failed"]
+    names = sorted({k for r in ok for k in r.get("tokens", {})})
+    tokens = {k: _stats([r["tokens"][k] for r in ok if r["tokens"].get(k) is not None]) for k in names}
+    return {
+        **info,
+        "total": len(outcomes) + n_unassigned,
+        "ok": len(ok),
+        "rejected": len(rejected),
+        "failed": len(failures),
+        "processed": len(outcomes) - skipped,
+        "skipped": skipped,
+        "failures": failures,
+        "rejections": [{"source": o["source"], "reason": o["record"].get("reason")} for o in rejected],
+        "faces": _stats([r["faces"] for r in ok]),
+        "vertices": _stats([r["vertices"] for r in ok]),
+        "hausdorff": _stats([r["hausdorff"] for r in ok]),
+        "tokens": tokens,
+        "token_errors": sum(bool(r.get("token_errors")) for r in ok),
+        "chosen_q": {str(q): sum(r["q"] == q for r in ok) for q in sorted({r["q"] for r in ok})},
+        "chosen_target": {str(t): sum(r["target_faces"] == t for r in ok) for t in sorted({r["target_faces"] for r in ok})},
+        "elapsed_s": elapsed,
+    }
+
+
+def _run_pool(todo: list[Job], options: dict, workers: int, bar) -> list[dict]:
+    """Outcomes of `todo` on `workers` processes, at most `workers` in flight so a crashed worker
+    costs only the meshes it and its neighbours were processing (counted as failures)."""
+    outcomes = []
+    pending = list(reversed(todo))
+    while pending:
+        ctx = multiprocessing.get_context("spawn")  # no inherited threads or pymeshlab state
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            running = {}
+            broken = False
+            while pending or running:
+                while pending and len(running) < workers and not broken:
+                    job = pending.pop()
+                    running[pool.submit(_process_job, job, options)] = job
+                if not running:
+                    break
+                done, _ = wait(running, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    job = running.pop(fut)
+                    try:
+                        outcomes.append(fut.result())
+                    except BrokenProcessPool:
+                        broken = True
+                        outcomes.append({"source": job.source, "status": "failed",
+                                         "reason": f"{job.source}: worker process died while processing it or a concurrent mesh"})
+                    bar.update(1)
+                    _log_outcome(outcomes[-1])
+            if broken:
+                continue  # fresh pool for the rest
+    return outcomes
+
+
+def _log_outcome(outcome: dict) -> None:
+    if outcome["status"] == "failed":
+        log.warning("skipped bad input: %s", outcome["reason"])
+    elif outcome["status"] == "rejected":
+        log.info("rejected %s: %s", outcome["source"], outcome["record"].get("reason"))
+
+
+def run_preprocess(
+    inputs, out, workers: int = 1, max_tokens: int | None = None, progress: bool = True, **options
+) -> dict:
+    """Preprocess every mesh of `inputs` (folder, list file or list of paths) into `out`; returns the
+    summary (also written to `out/summary.json`). `options` go to `process_mesh` (qs, targets, tau,
+    tokenizers, hausdorff_samples). Bad inputs are counted, never raised."""
+    from tqdm import tqdm
+
+    start = time.perf_counter()
+    out = Path(out)
+    root, paths = discover_inputs(inputs, out)
+    jobs, failures = _jobs(root, paths, out)
+    for f in failures:
+        log.warning("skipped input: %s: %s", f["source"], f["reason"])
+    options = {**options, "max_tokens": max_tokens}
+    outcomes, todo = [], []
+    for job in jobs:
+        done = _finished(job)
+        (outcomes.append(done) if done else todo.append(job))
+    skipped = len(outcomes)
+    with tqdm(total=len(todo), desc="preprocess", unit="mesh", disable=not progress) as bar:
+        if workers <= 1:
+            for job in todo:
+                outcomes.append(_process_job(job, options))
+                bar.update(1)
+                _log_outcome(outcomes[-1])
+        else:
+            outcomes += _run_pool(todo, options, workers, bar)
+    info = {"input": str(inputs if not isinstance(inputs, (list, tuple)) else root), "out": str(out),
+            "max_tokens": max_tokens, "workers": workers,
+            "options": {k: (list(v) if isinstance(v, tuple) else v) for k, v in options.items()}}
+    summary = _summary(outcomes, failures, skipped, time.perf_counter() - start, info)
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=1))
+    return summary
