@@ -19,6 +19,7 @@ __all__ = ["Config", "DataConfig", "TokenizerConfig", "ModelConfig", "TrainConfi
 @dataclass
 class DataConfig:
     root: str = param("data/front3d", "dataset root holding packed/, meshes/ and meta/ (3D-FRONT or toy world)")
+    processed_dir: str = param("processed", "folder under root with the preprocessed canonical meshes ({model_id}.ply + .json)")
     train_split: str = param("train", "split used for training")
     val_split: str = param("val", "split used for validation loss and sample generation")
     test_split: str = param("test", "split used by inference and evaluation")
@@ -116,6 +117,7 @@ class TrainConfig:
     val_every: int = param(1000, "steps between validation passes")
     save_every: int = param(1000, "steps between checkpoints")
     keep_last: int = param(3, "step checkpoints kept besides last and best")
+    compile: bool = param(False, "wrap the model in torch.compile")
 
     def validate(self) -> None:
         if self.max_steps < 0:

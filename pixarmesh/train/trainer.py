@@ -1,0 +1,318 @@
+"""The training loop: one process, torchrun/DDP on many, resumable and preemption-safe.
+
+    pixarmesh train --config configs/toy/tiny.yaml
+    torchrun --nproc_per_node 2 -m pixarmesh train --config configs/toy/tiny.yaml
+
+What a step is: the global batch of the step (`sampler.global_batch_indices`, a function of the seed
+and the step only) is split into micro-batches over ranks and accumulation steps; each micro-batch's
+loss is its token mean, gradients are averaged over micro-batches (DDP averages over ranks, the
+accumulation divides by its count), clipped to `grad_clip`, and AdamW steps with the scheduled lr.
+Before each micro-batch the torch RNG is reseeded from (seed, step, micro-batch index), so random
+choices inside the model (face-count dropout) do not depend on the world size, and resuming at a
+step needs no RNG state: 1 process and 2 processes, and an interrupted and an uninterrupted run,
+compute the same thing.
+
+Stages are config, not code paths: the data layer builds `<bos> pose <sep>` targets for stage 1 and
+full sequences for stage 2; stage 2 starts from `train.init_from` (strictly loaded). A run directory
+that already has checkpoints resumes from the newest readable one instead.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+import torch
+from torch.nn.parallel import DistributedDataParallel
+
+from pixarmesh.config import config_to_dict, save_config
+from pixarmesh.schema import Config
+from pixarmesh.train.checkpoint import CheckpointManager, load_state_into, read_weights
+from pixarmesh.train.distributed import DistInfo, cleanup_distributed, init_distributed
+from pixarmesh.train.optim import build_optimizer, lr_at, set_lr
+from pixarmesh.train.preemption import PreemptionFlag
+from pixarmesh.train.sampler import BatchPlan, micro_batches, padding_fraction
+
+__all__ = ["TrainingData", "TrainResult", "train", "micro_seed"]
+
+
+class TrainingData(Protocol):
+    """What the trainer needs from a split of the data layer."""
+
+    lengths: np.ndarray  # (N,) token length of each sample (for length-aware batching)
+
+    def __len__(self) -> int: ...
+
+    def sample(self, index: int, epoch: int) -> dict: ...  # deterministic per (seed, epoch, index)
+
+    def collate(self, samples: list[dict]) -> dict: ...  # the batch contract of DESIGN/models
+
+
+@dataclass
+class TrainResult:
+    step: int  # optimizer steps done
+    stopped_early: str | None  # the signal or reason that stopped the run, None when it finished
+    history: list[dict] = field(default_factory=list)  # logged scalars, one dict per logged step
+    run_dir: Path | None = None
+
+
+def micro_seed(seed: int, step: int, micro_index: int) -> int:
+    """Torch seed for one micro-batch: independent of world size and of interruptions."""
+    return (seed * 1_000_003 + step * 10_007 + micro_index) % (2**63 - 1)
+
+
+class _StepBatches(torch.utils.data.Sampler):
+    """Yields this rank's micro-batches as lists of (epoch, index), step by step from `start`."""
+
+    def __init__(self, plan: BatchPlan, rank: int, start: int, stop: int, lengths: np.ndarray | None):
+        self.plan, self.rank, self.start, self.stop, self.lengths = plan, rank, start, stop, lengths
+
+    def __iter__(self):
+        for step in range(self.start, self.stop):
+            epoch, micro = micro_batches(self.plan, step, self.rank, self.lengths)
+            for m in micro:
+                yield [(epoch, int(i)) for i in m]
+
+    def __len__(self) -> int:
+        return (self.stop - self.start) * self.plan.accumulation
+
+
+class _ByEpochIndex(torch.utils.data.Dataset):
+    def __init__(self, data: TrainingData):
+        self.data = data
+
+    def __len__(self):
+        return len(self.data)
+
+    def __getitem__(self, key):
+        epoch, index = key
+        return self.data.sample(index, epoch)
+
+
+def _to_device(batch: dict, device: torch.device) -> dict:
+    return {k: v.to(device, non_blocking=True) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
+
+
+def _autocast(cfg: Config, device: torch.device):
+    use_bf16 = cfg.train.precision == "bf16" or (cfg.train.precision == "auto" and device.type == "cuda")
+    if not use_bf16:
+        return contextlib.nullcontext()
+    return torch.autocast(device_type=device.type, dtype=torch.bfloat16)
+
+
+def _memory_mb(device: torch.device) -> float:
+    if device.type == "cuda":
+        return torch.cuda.max_memory_allocated(device) / 2**20
+    try:
+        import resource
+
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    except ImportError:  # not on every platform
+        return float("nan")
+
+
+def _load_initial_weights(model: torch.nn.Module, cfg: Config) -> None:
+    path = cfg.train.init_from
+    state = read_weights(path)
+    load_state_into(model, state, source=f"init_from {path}")
+
+
+def _build_model(cfg: Config, tokenizer):
+    from pixarmesh.models.pixarmesh import build_model
+
+    return build_model(cfg, tokenizer)
+
+
+def _default_data(cfg: Config, split: str, tokenizer) -> TrainingData:
+    from pixarmesh.data.training import build_training_data
+
+    return build_training_data(cfg, split, tokenizer)
+
+
+def train(cfg: Config, data: TrainingData | None = None, val_data: TrainingData | None = None,
+          tokenizer=None, dist: DistInfo | None = None,
+          on_step: Callable[[int, dict], None] | None = None) -> TrainResult:
+    """Train (or resume) the model `cfg` describes in `cfg.train.run_dir`.
+
+    `data` / `val_data` default to the configured dataset's train / val splits. `on_step(step, scalars)`
+    runs on every rank after each optimizer step (tests use it to interrupt a run).
+    """
+    from pixarmesh.tokenizers import tokenizer_from_config
+
+    t = cfg.train
+    own_dist = dist is None
+    dist = dist or init_distributed()
+    run_dir = Path(t.run_dir)
+    tokenizer = tokenizer or tokenizer_from_config(cfg.tokenizer)
+    data = data if data is not None else _default_data(cfg, cfg.data.train_split, tokenizer)
+    if val_data is None and t.val_every > 0:
+        with contextlib.suppress(FileNotFoundError, KeyError):
+            val_data = _default_data(cfg, cfg.data.val_split, tokenizer)
+    plan = BatchPlan(num_samples=len(data), global_batch=t.global_batch_size, micro_batch=t.micro_batch_size,
+                     world_size=dist.world_size, seed=t.seed)
+    lengths = np.asarray(data.lengths)
+
+    torch.manual_seed(t.seed)
+    model = _build_model(cfg, tokenizer).to(dist.device)
+    ckpts = CheckpointManager(run_dir, keep_last=t.keep_last)
+    optimizer = build_optimizer(model, t)
+    start = 0
+    resumed = ckpts.latest_valid()
+    if resumed is not None:
+        load_state_into(model, resumed.weights, source=f"checkpoint {resumed.path}")
+        optimizer.load_state_dict(resumed.training_state["optimizer"])
+        start = resumed.step
+    elif t.init_from:
+        _load_initial_weights(model, cfg)
+    if dist.is_main:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        save_config(cfg, run_dir / "config.yaml")
+    net = model
+    if dist.distributed:
+        net = DistributedDataParallel(model, device_ids=[dist.device.index] if dist.device.type == "cuda" else None)
+    if t.compile:
+        net = torch.compile(net)
+
+    loader = torch.utils.data.DataLoader(
+        _ByEpochIndex(data), batch_sampler=_StepBatches(plan, dist.rank, start, t.max_steps, lengths),
+        collate_fn=data.collate, num_workers=cfg.data.num_workers,
+        generator=torch.Generator().manual_seed(t.seed),  # never draw from the global RNG
+        pin_memory=dist.device.type == "cuda")
+    writer = _writer(run_dir) if dist.is_main else None
+    flag = PreemptionFlag()
+    result = TrainResult(step=start, stopped_early=None, run_dir=run_dir)
+    best_val = resumed.meta.get("metrics", {}).get("best_val_loss", math.inf) if resumed else math.inf
+    batches = iter(loader)
+    progress = _progress(dist, start, t.max_steps)
+    try:
+        for step in range(start, t.max_steps):
+            t0 = time.perf_counter()
+            lr = lr_at(step, t)
+            set_lr(optimizer, lr)
+            net.train()
+            sums = {"loss": 0.0, "pose_loss": 0.0, "mesh_loss": 0.0}
+            tokens = 0
+            _, micro = micro_batches(plan, step, dist.rank, lengths)
+            for a in range(plan.accumulation):
+                batch = _to_device(next(batches), dist.device)
+                torch.manual_seed(micro_seed(t.seed, step, a * dist.world_size + dist.rank))
+                sync = a == plan.accumulation - 1 or not dist.distributed
+                with (contextlib.nullcontext() if sync else net.no_sync()), _autocast(cfg, dist.device):
+                    out = net(batch)
+                (out["loss"] / plan.accumulation).backward()
+                for k in sums:
+                    sums[k] += float(out[k].detach()) / plan.accumulation
+                tokens += int((batch["types"] != 0).sum())
+            grad_norm = float(torch.nn.utils.clip_grad_norm_(model.parameters(), t.grad_clip))
+            optimizer.step()
+            optimizer.zero_grad(set_to_none=True)
+            done = step + 1
+            result.step = done
+            scalars = {**_reduce(sums, dist), "lr": lr, "grad_norm": grad_norm,
+                       "tokens_per_s": tokens * dist.world_size / max(1e-9, time.perf_counter() - t0),
+                       "padding_fraction": padding_fraction(lengths, micro), "memory_mb": _memory_mb(dist.device)}
+            if progress is not None:
+                progress.update(1)
+                progress.set_postfix(loss=f"{scalars['loss']:.4f}", lr=f"{lr:.2e}")
+            if done % t.log_every == 0 or done == t.max_steps:
+                result.history.append({"step": done, **scalars})
+                if writer is not None:
+                    for k, v in scalars.items():
+                        writer.add_scalar(f"train/{k}", v, done)
+            val_loss = None
+            if val_data is not None and t.val_every > 0 and (done % t.val_every == 0 or done == t.max_steps):
+                val_loss = validate(model, val_data, cfg, dist)
+                if writer is not None:
+                    writer.add_scalar("val/loss", val_loss, done)
+                result.history.append({"step": done, "val_loss": val_loss})
+            if on_step is not None:
+                on_step(done, scalars)
+            preempted = _any_rank(flag.requested, dist)
+            if done % t.save_every == 0 or done == t.max_steps or preempted:
+                is_best = val_loss is not None and val_loss < best_val
+                best_val = min(best_val, val_loss) if val_loss is not None else best_val
+                _save(ckpts, model, optimizer, done, dist, cfg,
+                      {"best_val_loss": best_val, **({"val_loss": val_loss} if val_loss is not None else {})},
+                      is_best)
+            if preempted:
+                result.stopped_early = flag.signal_name
+                break
+    finally:
+        flag.restore()
+        if writer is not None:
+            writer.close()
+        if progress is not None:
+            progress.close()
+        if own_dist:
+            cleanup_distributed()
+    return result
+
+
+@torch.no_grad()
+def validate(model: torch.nn.Module, data: TrainingData, cfg: Config, dist: DistInfo, max_batches: int = 8) -> float:
+    """Mean loss over the first `max_batches` micro-batches of `data` (epoch 0, fixed order)."""
+    model.eval()
+    mb = cfg.train.micro_batch_size
+    losses = []
+    for start in range(0, min(len(data), max_batches * mb), mb):
+        batch = data.collate([data.sample(i, 0) for i in range(start, min(len(data), start + mb))])
+        with _autocast(cfg, dist.device):
+            losses.append(float(model(_to_device(batch, dist.device))["loss"]))
+    return float(np.mean(losses)) if losses else float("nan")
+
+
+def _reduce(values: dict, dist: DistInfo) -> dict:
+    """Mean of scalar values over ranks (for logging)."""
+    if not dist.distributed:
+        return values
+    t = torch.tensor(list(values.values()), device=dist.device, dtype=torch.float64)
+    torch.distributed.all_reduce(t)
+    return dict(zip(values, (t / dist.world_size).tolist()))
+
+
+def _any_rank(flag: bool, dist: DistInfo) -> bool:
+    """True on every rank when any rank was asked to stop (so all save and exit together)."""
+    if not dist.distributed:
+        return flag
+    t = torch.tensor([int(flag)], device=dist.device)
+    torch.distributed.all_reduce(t, op=torch.distributed.ReduceOp.MAX)
+    return bool(t.item())
+
+
+def _save(ckpts: CheckpointManager, model, optimizer, step: int, dist: DistInfo, cfg: Config,
+          metrics: dict, is_best: bool) -> None:
+    if dist.is_main:
+        state = {"step": step, "optimizer": optimizer.state_dict(), "world_size": dist.world_size,
+                 "config": config_to_dict(cfg)}
+        ckpts.save(step, model.state_dict(), state, metrics=metrics, is_best=is_best)
+    if dist.distributed:
+        torch.distributed.barrier()
+
+
+def _writer(run_dir: Path):
+    from torch.utils.tensorboard import SummaryWriter
+
+    return SummaryWriter(str(run_dir / "tensorboard"))
+
+
+def _progress(dist: DistInfo, start: int, stop: int):
+    if not dist.is_main or os.environ.get("PIXARMESH_NO_PROGRESS"):
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=stop, initial=start, desc="train", unit="step", dynamic_ncols=True)
+
+
+def write_history(result: TrainResult, path: Path) -> None:
+    """Logged scalars as JSON lines (for benchmarks and the demo)."""
+    from pixarmesh.io import atomic_write_text
+
+    atomic_write_text(path, "".join(json.dumps(h) + "\n" for h in result.history))

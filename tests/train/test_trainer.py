@@ -1,0 +1,114 @@
+"""The training loop: interrupted == uninterrupted, 2-process DDP == 1 process, stage 2 from stage 1."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+from pathlib import Path
+
+import pytest
+import torch
+import torch.multiprocessing as mp
+
+from pixarmesh.config import load_config
+from pixarmesh.tokenizers import build_tokenizer
+from pixarmesh.train.checkpoint import WeightLoadError, read_weights
+from pixarmesh.train.trainer import train
+from train_synthetic import SyntheticObjects
+
+REPO = Path(__file__).resolve().parents[2]
+os.environ["PIXARMESH_NO_PROGRESS"] = "1"
+
+
+def tiny_cfg(run_dir: Path, **train_overrides):
+    overrides = [f"train.run_dir={run_dir}", "train.max_steps=6", "train.global_batch_size=4",
+                 "train.micro_batch_size=2", "train.warmup_steps=2", "train.lr=1e-3", "train.log_every=1",
+                 "train.save_every=100", "train.val_every=0", "data.num_workers=0",
+                 "model.encoder_width=32", "model.num_latents=8", "model.n_embd=32", "model.max_seq_len=256",
+                 "model.max_faces=16", "tokenizer.resolution=16"]
+    overrides += [f"train.{k}={v}" for k, v in train_overrides.items()]
+    return load_config(REPO / "configs/toy/tiny.yaml", overrides)
+
+
+def data_for(cfg, stage=2):
+    tok = build_tokenizer("edgerunner", resolution=cfg.tokenizer.resolution)
+    return tok, SyntheticObjects(tok, count=24, stage=stage)
+
+
+def test_interrupted_and_resumed_equals_uninterrupted(tmp_path):
+    cfg_a = tiny_cfg(tmp_path / "a")
+    tok, data = data_for(cfg_a)
+    full = train(cfg_a, data, tokenizer=tok)
+    assert full.step == 6 and full.stopped_early is None
+
+    cfg_b = tiny_cfg(tmp_path / "b")
+
+    def preempt_at_3(step, _):
+        if step == 3:
+            os.kill(os.getpid(), signal.SIGTERM)  # the real signal path: save and exit cleanly
+
+    first = train(cfg_b, data, tokenizer=tok, on_step=preempt_at_3)
+    assert (first.step, first.stopped_early) == (3, "SIGTERM")
+    assert read_weights(tmp_path / "b").keys() == read_weights(tmp_path / "a").keys()
+    second = train(cfg_b, data, tokenizer=tok)
+    assert second.step == 6
+    wa, wb = read_weights(tmp_path / "a"), read_weights(tmp_path / "b")
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+    losses_a = [h["loss"] for h in full.history if "loss" in h]
+    losses_b = [h["loss"] for h in first.history + second.history if "loss" in h]
+    assert losses_a == losses_b
+    assert load_config(tmp_path / "b" / "config.yaml") == cfg_b  # the resolved config, reloadable
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _ddp_worker(rank: int, world: int, port: int, run_dir: str, out: str) -> None:
+    os.environ.update(RANK=str(rank), WORLD_SIZE=str(world), LOCAL_RANK=str(rank),
+                      MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), PIXARMESH_NO_PROGRESS="1")
+    torch.set_num_threads(1)
+    cfg = tiny_cfg(Path(run_dir), max_steps=4)
+    tok, data = data_for(cfg)
+    res = train(cfg, data, tokenizer=tok)
+    if rank == 0:
+        torch.save([h["loss"] for h in res.history if "loss" in h], out)
+
+
+@pytest.mark.slow
+def test_two_process_ddp_matches_one_process(tmp_path):
+    cfg = tiny_cfg(tmp_path / "single", max_steps=4)
+    tok, data = data_for(cfg)
+    single = train(cfg, data, tokenizer=tok)  # micro 2 x accumulation 2 x world 1
+    mp.start_processes(_ddp_worker, args=(2, _free_port(), str(tmp_path / "ddp"), str(tmp_path / "loss.pt")),
+                       nprocs=2, join=True, start_method="spawn")  # micro 2 x accumulation 1 x world 2
+    w1, w2 = read_weights(tmp_path / "single"), read_weights(tmp_path / "ddp")
+    for k in w1:  # reduction order differs; 1e-5 is 1% of one Adam step at lr 1e-3
+        torch.testing.assert_close(w2[k], w1[k], rtol=1e-4, atol=1e-5)
+    ddp_losses = torch.load(tmp_path / "loss.pt")
+    single_losses = [h["loss"] for h in single.history if "loss" in h]
+    assert ddp_losses == pytest.approx(single_losses, rel=1e-4)
+
+
+def test_stage2_starts_from_stage1_weights_strictly(tmp_path):
+    s1 = tiny_cfg(tmp_path / "s1", stage=1, max_steps=2)
+    tok, data1 = data_for(s1, stage=1)
+    train(s1, data1, tokenizer=tok)
+    stage1 = read_weights(tmp_path / "s1")
+    # lr 0: stage 2's weights stay exactly what it was initialized with
+    s2 = tiny_cfg(tmp_path / "s2", stage=2, max_steps=1, lr=0.0, min_lr=0.0,
+                  init_from=str(tmp_path / "s1" / "checkpoints" / "last"))
+    _, data2 = data_for(s2, stage=2)
+    train(s2, data2, tokenizer=tok)
+    stage2 = read_weights(tmp_path / "s2")
+    assert all(torch.equal(stage1[k], stage2[k]) for k in stage1)
+    wider = load_config(REPO / "configs/toy/tiny.yaml", [
+        f"train.run_dir={tmp_path / 's3'}", "train.max_steps=1", "train.global_batch_size=4",
+        "train.micro_batch_size=2", "train.val_every=0", "data.num_workers=0", "model.encoder_width=32",
+        "model.num_latents=8", "model.n_embd=48", "model.max_seq_len=256", "model.max_faces=16",
+        "tokenizer.resolution=16", f"train.init_from={tmp_path / 's1'}"])
+    with pytest.raises(WeightLoadError, match="shape mismatch"):
+        train(wider, data2, tokenizer=tok)
