@@ -1,0 +1,102 @@
+"""Decoder: losses by segment, KV cache equivalence, cache row dropping, position limits."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from pixarmesh.models.decoder import Decoder, DecoderSpec, segment_losses
+from pixarmesh.tokenizers.sequence import TokenType as T
+
+
+def make_decoder(conditioning="prefix", mlp="gelu", vocab=11, dtype=torch.float64, seed=0):
+    torch.manual_seed(seed)
+    spec = DecoderSpec(vocab_size=vocab, n_layer=2, n_embd=16, n_head=4, max_seq_len=40, cond_dim=6,
+                       num_cond=5, conditioning=conditioning, mlp=mlp, max_faces=10)
+    return Decoder(spec).to(dtype).eval()
+
+
+def test_segment_losses_hand_example():
+    # 1 row, 4 targets with types POSE, SEP, MESH, PAD over a vocabulary of 2
+    logits = torch.tensor([[[0.0, 0.0], [math.log(3), 0.0], [0.0, math.log(3)], [5.0, -5.0]]])
+    targets = torch.tensor([[0, 0, 0, 1]])
+    types = torch.tensor([[T.POSE, T.SEP, T.MESH, T.PAD]], dtype=torch.int8)
+    out = segment_losses(logits, targets, types)
+    l_half, l_34, l_14 = -math.log(0.5), -math.log(0.75), -math.log(0.25)
+    assert out["pose_loss"].item() == pytest.approx((l_half + l_34) / 2)
+    assert out["mesh_loss"].item() == pytest.approx(l_14)
+    assert out["loss"].item() == pytest.approx((l_half + l_34 + l_14) / 3)
+    assert int(out["pose_tokens"]) == 2 and int(out["mesh_tokens"]) == 1
+
+
+def test_segment_losses_without_mesh_targets_is_zero():
+    logits = torch.zeros(1, 2, 3)
+    out = segment_losses(logits, torch.tensor([[1, 2]]), torch.tensor([[T.POSE, T.SEP]], dtype=torch.int8))
+    assert out["mesh_loss"].item() == 0.0 and int(out["mesh_tokens"]) == 0
+    assert out["loss"].item() == pytest.approx(math.log(3))
+
+
+@pytest.mark.parametrize("conditioning,mlp", [("prefix", "gelu"), ("cross_attention", "geglu")])
+def test_prefill_and_steps_match_full_forward(conditioning, mlp):
+    dec = make_decoder(conditioning, mlp)
+    g = torch.Generator().manual_seed(1)
+    tokens = torch.randint(0, 11, (3, 12), generator=g)
+    cond = torch.randn(3, 5, 6, generator=g, dtype=torch.float64)
+    faces = torch.tensor([0, 3, 99])
+    full, _ = dec(tokens, cond, num_faces=faces)  # (3, 12, V)
+    last, cache = dec.prefill(tokens[:, :4], cond, capacity_tokens=12, num_faces=faces)
+    torch.testing.assert_close(last, full[:, 3])
+    for t in range(4, 12):
+        torch.testing.assert_close(dec.step(tokens[:, t], cache), full[:, t])
+    assert cache.length == dec.spec.prefix_len + 12
+
+
+def test_cache_keep_drops_rows():
+    dec = make_decoder("cross_attention")
+    g = torch.Generator().manual_seed(2)
+    tokens = torch.randint(0, 11, (4, 6), generator=g)
+    cond = torch.randn(4, 5, 6, generator=g, dtype=torch.float64)
+    full, _ = dec(tokens, cond)
+    _, cache = dec.prefill(tokens[:, :3], cond, capacity_tokens=6)
+    keep = torch.tensor([3, 1])
+    cache.keep(keep)
+    assert cache.batch == 2
+    for t in range(3, 6):
+        torch.testing.assert_close(dec.step(tokens[keep, t], cache), full[keep, t])
+
+
+def test_prefix_conditioning_uses_the_face_count_and_cross_attention_the_latents():
+    dec = make_decoder("prefix")
+    tokens = torch.tensor([[1, 2, 3]])
+    cond = torch.randn(1, 5, 6, dtype=torch.float64)
+    a, _ = dec(tokens, cond, num_faces=torch.tensor([0]))
+    b, _ = dec(tokens, cond, num_faces=torch.tensor([7]))
+    c, _ = dec(tokens, cond, num_faces=torch.tensor([10_000]))  # clamps to max_faces
+    d, _ = dec(tokens, cond, num_faces=torch.tensor([10]))
+    assert not torch.allclose(a, b)
+    torch.testing.assert_close(c, d)
+    assert dec.spec.prefix_len == 6 and dec.face_emb.num_embeddings == 11
+
+
+def test_face_count_index_unknown_and_dropout():
+    dec = make_decoder("prefix")
+    dec.spec.face_count_dropout = 1.0
+    n = torch.tensor([5, 12])
+    assert dec.face_index(None, 2, "cpu").tolist() == [0, 0]
+    assert dec.face_index(n, 2, "cpu").tolist() == [5, 10]  # eval: no dropout
+    dec.train()
+    assert dec.face_index(n, 2, "cpu").tolist() == [0, 0]  # training with p = 1: all unknown
+
+
+def test_too_long_sequence_is_a_clear_error():
+    dec = make_decoder("prefix")
+    with pytest.raises(ValueError, match="max_seq_len"):
+        dec(torch.zeros(1, 41, dtype=torch.long), torch.zeros(1, 5, 6, dtype=torch.float64))
+
+
+def test_unknown_conditioning_is_rejected():
+    with pytest.raises(ValueError, match="conditioning"):
+        Decoder(DecoderSpec(vocab_size=5, n_layer=1, n_embd=8, n_head=2, max_seq_len=4, cond_dim=2, num_cond=1,
+                            conditioning="film"))

@@ -1,0 +1,134 @@
+"""Constrained batched generation: cache equivalence, batch equivalence, seeding, sampling filters,
+every sample parses (both real tokenizers), caps reported, stage-1 mode stops at SEP."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from pixarmesh.models.generate import SamplingConfig, filter_logits, generate_objects, generate_tokens
+from pixarmesh.models.pixarmesh import build_model
+from pixarmesh.tokenizers import build_tokenizer
+from pixarmesh.tokenizers.sequence import parse_object_sequence
+
+from model_helpers import SoupTokenizer, synthetic_batch, tiny_config
+
+TOKENIZERS = {
+    "edgerunner": lambda: build_tokenizer("edgerunner", resolution=16),
+    "bpt": lambda: build_tokenizer("bpt", resolution=16, blocks_per_axis=4),
+}
+
+
+def model_and_cond(tok, conditioning="prefix", objects=(3, 2), scale=10.0, dtype=torch.float64):
+    torch.manual_seed(0)
+    model = build_model(tiny_config(conditioning=conditioning), tok).to(dtype).eval()
+    with torch.no_grad():  # larger weights: rows behave differently (different lengths)
+        for p in model.decoder.parameters():
+            p.mul_(scale)
+    batch = synthetic_batch(tok, objects_per_image=objects, dtype=dtype)
+    return model, batch, model.encode(batch)
+
+
+def test_filter_logits_top_k_and_top_p_hand_example():
+    logits = torch.tensor([[1.0, 3.0, 2.0, 0.0]])
+    kept = torch.isfinite(filter_logits(logits, top_k=2))
+    assert kept.tolist() == [[False, True, True, False]]
+    probs = torch.tensor([[0.2, 0.5, 0.3]])
+    kept = torch.isfinite(filter_logits(probs.log(), top_p=0.6))  # 0.5 < 0.6: keep the 0.3 one too
+    assert kept.tolist() == [[False, True, True]]
+    kept = torch.isfinite(filter_logits(probs.log(), top_p=0.4))  # the top token alone
+    assert kept.tolist() == [[False, True, False]]
+
+
+@pytest.mark.parametrize("name", ["edgerunner", "bpt"])
+@pytest.mark.parametrize("conditioning", ["prefix", "cross_attention"])
+def test_cached_equals_uncached_greedy(name, conditioning):
+    tok = TOKENIZERS[name]()
+    model, _, cond = model_and_cond(tok, conditioning)
+    g = tok.grammar()
+    s = SamplingConfig(max_new_tokens=80)
+    cached = generate_tokens(model.decoder, cond, tok.bos_id, g, s)
+    uncached = generate_tokens(model.decoder, cond, tok.bos_id, g, SamplingConfig(max_new_tokens=80, use_cache=False))
+    for a, b in zip(cached, uncached):
+        np.testing.assert_array_equal(a["tokens"], b["tokens"])
+        assert a["finished"] == b["finished"]
+
+
+@pytest.mark.parametrize("conditioning", ["prefix", "cross_attention"])
+def test_batched_rows_of_different_lengths_equal_each_alone(conditioning):
+    tok = TOKENIZERS["edgerunner"]()
+    model, _, cond = model_and_cond(tok, conditioning)
+    g = tok.grammar()
+    s = SamplingConfig(max_new_tokens=120)
+    batched = generate_tokens(model.decoder, cond, tok.bos_id, g, s)
+    assert len({len(r["tokens"]) for r in batched}) > 1  # the rows really finish at different steps
+    for i, row in enumerate(batched):
+        alone = generate_tokens(model.decoder, cond[i : i + 1], tok.bos_id, g, s)[0]
+        np.testing.assert_array_equal(row["tokens"], alone["tokens"])
+
+
+def test_seeded_sampling_is_reproducible():
+    tok = SoupTokenizer()
+    model, _, cond = model_and_cond(tok, scale=1.0)
+    g = tok.grammar()
+    runs = [generate_tokens(model.decoder, cond, tok.bos_id, g,
+                            SamplingConfig(temperature=1.0, top_k=5, top_p=0.9, max_new_tokens=40, seed=s))
+            for s in (7, 7, 8)]
+    same = all(np.array_equal(a["tokens"], b["tokens"]) for a, b in zip(runs[0], runs[1]))
+    other = all(np.array_equal(a["tokens"], b["tokens"]) for a, b in zip(runs[0], runs[2]))
+    assert same and not other
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["edgerunner", "bpt"])
+def test_thousand_constrained_samples_all_parse(name):
+    tok = TOKENIZERS[name]()
+    torch.manual_seed(0)
+    model = build_model(tiny_config(conditioning="cross_attention"), tok).eval()
+    cond = torch.randn(1000, 8, 16)
+    g = tok.grammar()
+    rows = generate_tokens(model.decoder, cond, tok.bos_id, g,
+                           SamplingConfig(temperature=1.0, max_new_tokens=96, seed=3))
+    finished = 0
+    for r in rows:
+        assert g.accepts_prefix(r["tokens"])  # every step obeyed the grammar, cut off or not
+        if not r["finished"]:
+            assert len(r["tokens"]) == 97
+            continue
+        finished += 1
+        assert g.accepts(r["tokens"])
+        parsed = parse_object_sequence(tok, r["tokens"])
+        assert parsed.complete and parsed.error is None and parsed.corners.shape == (8, 3)
+        v, f = tok.decode(parsed.mesh_tokens)
+        assert f.size == 0 or (f.min() >= 0 and f.max() < len(v))
+    assert finished >= 100  # many random rows end within the cap, and those are the ones checked in full
+
+
+def test_generate_objects_decodes_and_reports_the_cap():
+    tok = TOKENIZERS["edgerunner"]()
+    model, batch, _ = model_and_cond(tok, "prefix", dtype=torch.float32, scale=1.0)
+    objs = generate_objects(model, batch, tok, SamplingConfig(temperature=1.0, max_new_tokens=400, seed=0))
+    assert len(objs) == 5
+    for o in objs:
+        assert o.tokens[0] == tok.bos_id
+        if o.error is None:
+            assert o.corners.shape == (8, 3) and o.vertices is not None and o.faces is not None
+            v, f = tok.decode(parse_object_sequence(tok, o.tokens).mesh_tokens)
+            np.testing.assert_array_equal(f, o.faces)
+    capped = generate_objects(model, batch, tok, SamplingConfig(max_new_tokens=10))
+    for o in capped:  # 10 tokens cannot even finish the 24-token pose
+        assert o.error.startswith("hit the max-token cap (10 tokens)") and o.corners is None
+        assert len(o.tokens) == 11
+
+
+def test_stage1_mode_stops_at_sep():
+    tok = TOKENIZERS["bpt"]()
+    model, batch, _ = model_and_cond(tok, "cross_attention", dtype=torch.float32, scale=1.0)
+    objs = generate_objects(model, batch, tok, SamplingConfig(temperature=1.0, max_new_tokens=200), stage1=True)
+    for o in objs:
+        assert len(o.tokens) == tok.pose_length + 2 and o.tokens[-1] == tok.sep_id
+        assert o.error is None and o.corners.shape == (8, 3) and o.vertices is None
+        assert math.isfinite(float(o.corners.sum()))
