@@ -36,7 +36,8 @@ Pose: each of the 8 corners as an uncompressed (block, offset) pair, 16 tokens.
 Decoding reads any integer sequence without raising: a patch-start id opens a patch, a plain block
 changes the current block (and opens the first patch when none is open), an offset emits a vertex
 once a block is known, other ids are ignored, EOS ends the mesh. Faces with a repeated vertex are
-dropped; an empty mesh encodes to no tokens.
+dropped (duplicates, which the encoder never writes, are kept), and so are vertices no face uses;
+an empty mesh encodes to no tokens.
 """
 
 from __future__ import annotations
@@ -122,13 +123,11 @@ class BPTTokenizer(MeshTokenizer):
     def decode(self, tokens) -> tuple[np.ndarray, np.ndarray]:
         t = _as_int64(tokens)
         codes, faces = parse_tokens(t, self.n_block_ids, self.n_offset_ids, self.eos_id)
-        if codes.size == 0:
-            return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
-        uniq, inverse = np.unique(codes, return_inverse=True)
-        faces = inverse.reshape(-1)[faces]  # (K, 3) indices into uniq
-        ok = (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])
+        fc = codes[faces]  # (K, 3) vertex codes of each fan face
+        ok = (fc[:, 0] != fc[:, 1]) & (fc[:, 1] != fc[:, 2]) & (fc[:, 0] != fc[:, 2])
+        uniq, faces = np.unique(fc[ok], return_inverse=True)  # only vertices a face uses
         points = self._join(uniq // self.n_offset_ids, uniq % self.n_offset_ids)  # (U, 3)
-        return dequantize(points, self.resolution), faces[ok].astype(np.int64)
+        return dequantize(points, self.resolution), faces.reshape(-1, 3).astype(np.int64)
 
     # --- pose ---------------------------------------------------------------------------------------
     def encode_pose(self, corners: np.ndarray) -> np.ndarray:

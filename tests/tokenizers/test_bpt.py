@@ -324,6 +324,7 @@ def _check_decoded(tok, dv, df):
     if len(df):
         assert df.min() >= 0 and df.max() < len(dv)
         assert ((df[:, 0] != df[:, 1]) & (df[:, 1] != df[:, 2]) & (df[:, 0] != df[:, 2])).all()
+    assert np.array_equal(np.unique(df), np.arange(len(dv)))  # no unreferenced vertices
 
 
 def test_fuzzed_streams_decode(tok):
