@@ -1,0 +1,109 @@
+"""Batches of per-object samples (the training / inference batch contract) and length bucketing.
+
+`collate_objects(samples, pad_id)` returns a dict of tensors: B objects drawn from I images;
+objects whose sample carries the same `image_key` (same image, seed, epoch and augmentation) share
+one entry of `images`, `scene_points`, `scene_uv` and `normalization`:
+
+- `images` (I, 3, H, W) float32, `image_index` (B,) int64;
+- `object_points` (B, N, 3), `object_uv` (B, N, 2), `object_normals` (B, N, 3) when present;
+- `scene_points` (I, M, 3), `scene_uv` (I, M, 2);
+- `tokens` (B, T) int64 right-padded with `pad_id`, `types` (B, T) int8 (`TokenType.PAD` where padded),
+  `attention_mask` (B, T) bool (True on real tokens), `num_faces` (B,) int64, `corners` (B, 8, 3);
+- lists `uid`, `inst_id`, `class_id`, `model_id` (per object) and `normalization` (per image:
+  {"centre": (3,), "scale", "yaw"}, normalized = (R_y(yaw) p - centre) * scale).
+
+`LengthBucketSampler` yields batches of indices with similar token lengths (less padding),
+deterministic per (seed, epoch).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+
+from pixarmesh.tokenizers.sequence import TokenType
+
+__all__ = ["collate_objects", "LengthBucketSampler"]
+
+
+def collate_objects(samples: list[dict], pad_id: int) -> dict:
+    import torch
+
+    samples = [s for s in samples if s is not None]
+    if not samples:
+        raise ValueError("cannot collate an empty batch")
+    keys: dict[str, int] = {}
+    image_index = []
+    firsts = []
+    for s in samples:
+        if s["image_key"] not in keys:
+            keys[s["image_key"]] = len(keys)
+            firsts.append(s)
+        image_index.append(keys[s["image_key"]])
+    t = max(len(s["tokens"]) for s in samples)
+    tokens = np.full((len(samples), t), pad_id, np.int64)
+    types = np.full((len(samples), t), int(TokenType.PAD), np.int8)
+    for i, s in enumerate(samples):
+        tokens[i, : len(s["tokens"])] = s["tokens"]
+        types[i, : len(s["types"])] = s["types"]
+    batch = {
+        "images": torch.from_numpy(np.stack([s["image"] for s in firsts])),
+        "image_index": torch.tensor(image_index, dtype=torch.int64),
+        "object_points": torch.from_numpy(np.stack([s["object_points"] for s in samples]).astype(np.float32)),
+        "object_uv": torch.from_numpy(np.stack([s["object_uv"] for s in samples]).astype(np.float32)),
+        "scene_points": torch.from_numpy(np.stack([s["scene_points"] for s in firsts]).astype(np.float32)),
+        "scene_uv": torch.from_numpy(np.stack([s["scene_uv"] for s in firsts]).astype(np.float32)),
+        "tokens": torch.from_numpy(tokens),
+        "types": torch.from_numpy(types),
+        "attention_mask": torch.from_numpy(types != int(TokenType.PAD)),
+        "num_faces": torch.tensor([int(s["num_faces"]) for s in samples], dtype=torch.int64),
+        "corners": torch.from_numpy(np.stack([s["corners"] for s in samples]).astype(np.float32)),
+        "uid": [s["uid"] for s in samples],
+        "inst_id": [int(s["inst_id"]) for s in samples],
+        "class_id": [int(s["class_id"]) for s in samples],
+        "model_id": [s["model_id"] for s in samples],
+        "normalization": [s["normalization"] for s in firsts],
+    }
+    if all("object_normals" in s for s in samples):
+        batch["object_normals"] = torch.from_numpy(np.stack([s["object_normals"] for s in samples]).astype(np.float32))
+    return batch
+
+
+class LengthBucketSampler:
+    """Batches of indices grouped by length: shuffle, sort within pools of `pool_batches` batches, shuffle batches.
+
+    Every index appears exactly once per epoch (the last batch may be short unless `drop_last`).
+    """
+
+    def __init__(self, lengths, batch_size: int, seed: int = 0, pool_batches: int = 50, drop_last: bool = False):
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        self.lengths = np.asarray(lengths, np.int64)
+        self.batch_size = batch_size
+        self.seed = seed
+        self.pool = max(1, pool_batches) * batch_size
+        self.drop_last = drop_last
+        self.epoch = 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def batches(self) -> list[np.ndarray]:
+        rng = np.random.default_rng([self.seed, self.epoch, 2])
+        order = rng.permutation(len(self.lengths))
+        out = []
+        for start in range(0, len(order), self.pool):
+            pool = order[start : start + self.pool]
+            pool = pool[np.argsort(self.lengths[pool], kind="stable")]
+            out += [pool[i : i + self.batch_size] for i in range(0, len(pool), self.batch_size)]
+        if self.drop_last:
+            out = [b for b in out if len(b) == self.batch_size]
+        return [out[i] for i in rng.permutation(len(out))]
+
+    def __iter__(self) -> Iterator[list[int]]:
+        return iter([b.tolist() for b in self.batches()])
+
+    def __len__(self) -> int:
+        n = len(self.lengths)
+        return n // self.batch_size if self.drop_last else -(-n // self.batch_size)

@@ -1,0 +1,295 @@
+"""Per-object samples, one per (image, object), for training and inference.
+
+For each object of a packed image (3D-FRONT or toy world) a sample holds, in the normalized
+gravity-aligned scene frame (Y up; `augment.SceneTransform`):
+
+- `object_points` (N, 3): the object's 3 x 3-eroded mask ∩ valid depth, back-projected, N = data.object_points,
+  with `object_uv` (N, 2) for `grid_sample(align_corners=False)` on the padded image and, with
+  data.point_normals, `object_normals` (N, 3) estimated from the depth map;
+- `scene_points` (M, 3) / `scene_uv` (M, 2): all valid depth pixels of the image, M = data.scene_points;
+- `corners` (8, 3): the canonical mesh's AABB corners mapped canonical -> local (record centre / scale)
+  -> world (transforms[i]) -> gravity (wrd2cam_rect) -> normalized;
+- `tokens` / `types`: `<bos> pose <sep> mesh <eos>` (stage 1: `<bos> pose <sep>`), `num_faces`;
+- `image` (3, H, W) float32 RGB in [0, 1] and metadata (uid, inst_id, class_id, model_id, the scene transform).
+
+The scene normalization comes from the observed depth points only. Randomness: per image
+`default_rng([seed, epoch, row, 0])` (depth jitter, yaw, bound, shift, scene points, so objects of one
+image share one scene) and per sample `default_rng([seed, epoch, index, 1])` (object points): a resumed
+run sees the same samples. Objects that cannot make a sample (too few valid points, no processed
+mesh, a sequence longer than model.max_seq_len, no matching predicted mask) are dropped when the index
+is built and counted in `skipped`.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import Counter, OrderedDict
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pixarmesh.data.augment import SceneTransform, fit_scene_transform, jitter_depth
+from pixarmesh.data.front3d import DataError, ImageRecord, PackedReader, read_ply
+from pixarmesh.data.sampling import depth_normals, draw, erode3x3
+from pixarmesh.geometry.boxes import aabb_corners, transform_points
+from pixarmesh.geometry.camera import gravity_from_camera, pixel_rays, uv_for_grid_sample
+from pixarmesh.tokenizers import tokenizer_from_config
+from pixarmesh.tokenizers.sequence import build_object_sequence
+
+__all__ = ["ObjectDataset", "ProcessedMesh", "load_processed", "match_pred_masks"]
+
+PRED_MATCH_IOU = 0.5  # a predicted mask stands for the GT instance it overlaps with IoU >= this
+
+
+@dataclass
+class ProcessedMesh:
+    vertices: np.ndarray  # (V, 3) canonical frame, in [-0.95, 0.95]
+    faces: np.ndarray  # (F, 3)
+    centre: np.ndarray  # (3,) local = canonical / scale + centre
+    scale: float
+    record: dict
+
+    def local_corners(self) -> np.ndarray:
+        """(8, 3) corners of the canonical AABB, in the object's local frame (metres)."""
+        c = aabb_corners(self.vertices.min(axis=0), self.vertices.max(axis=0))
+        return c / self.scale + self.centre
+
+
+def load_processed(folder: Path, model_id: str) -> ProcessedMesh:
+    """The preprocessing output `folder/{model_id}.ply` + `.json`, or `DataError` naming the file."""
+    ply, js = folder / f"{model_id}.ply", folder / f"{model_id}.json"
+    if not js.is_file():
+        raise DataError(f"{js}: processed mesh record not found")
+    try:
+        rec = json.loads(js.read_text())
+        centre = np.asarray(rec["centre"], np.float64).reshape(3)
+        scale = float(rec["scale"])
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
+        raise DataError(f"{js}: bad processed record ({e})") from e
+    if not scale > 0:
+        raise DataError(f"{js}: scale must be positive, got {scale}")
+    v, f = read_ply(ply)
+    return ProcessedMesh(v, f, centre, scale, rec)
+
+
+def match_pred_masks(masks: np.ndarray, gt_masks: dict[int, np.ndarray]) -> dict[int, int]:
+    """GT instance -> index of the predicted mask (K, H, W) with the highest IoU >= PRED_MATCH_IOU (one-to-one)."""
+    pairs = []
+    for inst, g in gt_masks.items():
+        inter = (masks & g).sum(axis=(1, 2))
+        union = (masks | g).sum(axis=(1, 2))
+        iou = inter / np.maximum(union, 1)
+        for k in np.flatnonzero(iou >= PRED_MATCH_IOU):
+            pairs.append((float(iou[k]), inst, int(k)))
+    out, used = {}, set()
+    for _, inst, k in sorted(pairs, reverse=True):
+        if inst not in out and k not in used:
+            out[inst] = k
+            used.add(k)
+    return out
+
+
+@dataclass
+class _ImageState:
+    record: ImageRecord
+    transform: SceneTransform
+    index_map: np.ndarray  # (H, W) int64 index into `points`, -1 where the depth is invalid
+    points: np.ndarray  # (P, 3) float32 normalized points of all valid pixels
+    uv: np.ndarray  # (P, 2) float32
+    normals: np.ndarray | None  # (P, 3) float32
+    scene_points: np.ndarray  # (M, 3) float32
+    scene_uv: np.ndarray  # (M, 2) float32
+    image: np.ndarray  # (3, H, W) float32
+    masks: dict[int, np.ndarray]  # inst_id -> (H, W) bool object mask (GT or matched prediction)
+
+
+class ObjectDataset:
+    """Map-style dataset of per-object samples of one split (see the module docstring)."""
+
+    def __init__(self, cfg, split: str, train: bool | None = None, stage: int | None = None,
+                 seed: int | None = None, tokenizer=None, reader: PackedReader | None = None, cache_images: int = 4):
+        self.cfg = cfg
+        self.data = cfg.data
+        self.split = split
+        self.train = (split == self.data.train_split) if train is None else train
+        self.augment = self.train and self.data.augment
+        self.stage = cfg.train.stage if stage is None else stage
+        self.seed = cfg.train.seed if seed is None else seed
+        self.epoch = 0
+        self.tok = tokenizer or tokenizer_from_config(cfg.tokenizer)
+        self.reader = reader or PackedReader(self.data.root)
+        self.processed_dir = self.reader.root / self.data.processed_dir
+        self._meshes: dict[str, ProcessedMesh | None] = {}
+        self._tokens: dict[str, np.ndarray] = {}
+        self._images: OrderedDict = OrderedDict()
+        self._cache_images = cache_images
+        self.skipped: Counter = Counter()
+        self.items: list[tuple[int, int]] = []  # (row, object position in the row)
+        self._class: list[int] = []
+        self._build_index()
+
+    # --- index ------------------------------------------------------------------------------------
+    def _mesh(self, model_id: str) -> ProcessedMesh | None:
+        if model_id not in self._meshes:
+            try:
+                self._meshes[model_id] = load_processed(self.processed_dir, model_id)
+            except DataError:
+                self._meshes[model_id] = None
+        return self._meshes[model_id]
+
+    def _sequence_length(self, model_id: str) -> int:
+        if self.stage == 1:
+            return self.tok.pose_length + 2
+        n = self._mesh(model_id).record.get("tokens", {}).get(self.tok.name)
+        if n is None:
+            n = len(self._mesh_tokens(model_id))
+        return self.tok.pose_length + 3 + int(n)
+
+    def _build_index(self) -> None:
+        table = self.reader.object_table(self.split)
+        lengths = []
+        for row in range(len(table["uid"])):
+            try:
+                rec = self.reader.record(self.split, row)
+                depth = self._depth(rec)
+                masks = self._row_masks(rec)
+            except DataError:
+                self.skipped["bad image"] += len(table["inst_ids"][row])
+                continue
+            for k, (inst, model) in enumerate(zip(table["inst_ids"][row], table["model_ids"][row], strict=True)):
+                mesh = self._mesh(model)
+                if mesh is None:
+                    self.skipped["no processed mesh"] += 1
+                    continue
+                if inst not in masks:
+                    self.skipped["no matching predicted mask"] += 1
+                    continue
+                if int((erode3x3(masks[inst]) & np.isfinite(depth) & (depth > 0)).sum()) < self.data.min_object_points:
+                    self.skipped["too few valid points"] += 1
+                    continue
+                n = self._sequence_length(model)
+                if n > self.cfg.model.max_seq_len:
+                    self.skipped["sequence too long"] += 1
+                    continue
+                self.items.append((row, k))
+                lengths.append(n)
+        self._lengths = np.asarray(lengths, np.int64)
+
+    def _row_masks(self, rec: ImageRecord) -> dict[int, np.ndarray]:
+        """inst_id -> object mask (H, W) bool of an image: GT, or the matched predicted masks."""
+        gt = {o.inst_id: rec.object_mask(o.inst_id) for o in rec.objects}
+        if self.data.masks == "gt":
+            return gt
+        pm = self.reader.pred_masks(rec.uid)
+        match = match_pred_masks(pm.masks, gt)
+        return {inst: pm.masks[k] for inst, k in match.items()}
+
+    def _depth(self, rec: ImageRecord) -> np.ndarray:
+        return rec.depth if self.data.depth == "gt" else self.reader.pred_depth(rec.uid)
+
+    # --- sizes ------------------------------------------------------------------------------------
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def lengths(self) -> np.ndarray:
+        """(len,) int64 token-sequence length of each sample (for length bucketing)."""
+        return self._lengths
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+        self._images.clear()
+
+    # --- per image --------------------------------------------------------------------------------
+    def _image_state(self, row: int) -> _ImageState:
+        key = (row, self.epoch)
+        if key in self._images:
+            self._images.move_to_end(key)
+            return self._images[key]
+        rng = np.random.default_rng([self.seed, self.epoch, row, 0])
+        rec = self.reader.record(self.split, row)
+        depth = self._depth(rec)
+        if self.augment and self.data.depth_jitter > 0:
+            depth = jitter_depth(depth, self.data.depth_jitter, rng)
+        masks = self._row_masks(rec)
+        h, w = depth.shape
+        valid = np.isfinite(depth) & (depth > 0)
+        rows, cols = np.nonzero(valid)
+        if len(rows) == 0:
+            raise DataError(f"{self.reader.packed_path} [{self.split}] {rec.uid}: no valid depth pixels")
+        g = gravity_from_camera(rec.wrd2cam_rect, rec.rect_inv)  # (4, 4) OpenCV camera -> gravity
+        p_cv = pixel_rays(rec.K, rows, cols) * depth[rows, cols, None]  # (P, 3)
+        grav = p_cv @ g[:3, :3].T + g[:3, 3]  # (P, 3)
+        if self.augment:
+            yaw = np.deg2rad(rng.uniform(-self.data.yaw_degrees, self.data.yaw_degrees))
+            bound = rng.uniform(*self.data.train_bound)
+            shift = rng.uniform(-self.data.shift, self.data.shift, 3)
+        else:
+            yaw, bound, shift = 0.0, self.data.test_bound, None
+        st = fit_scene_transform(grav, bound, yaw, shift)
+        points = st.points(grav).astype(np.float32)
+        uv = uv_for_grid_sample(np.stack([rows, cols], 1), h, w)
+        normals = None
+        if self.data.point_normals:
+            pmap = np.full((h, w, 3), np.nan)
+            pmap[rows, cols] = p_cv
+            n_cv = depth_normals(pmap)[rows, cols]  # (P, 3) camera frame
+            normals = st.normals(n_cv @ g[:3, :3].T).astype(np.float32)
+        index_map = np.full((h, w), -1, np.int64)
+        index_map[rows, cols] = np.arange(len(rows))
+        pick = draw(len(rows), self.data.scene_points, rng)
+        image = np.ascontiguousarray(rec.image.transpose(2, 0, 1), dtype=np.float32) / 255.0
+        state = _ImageState(rec, st, index_map, points, uv, normals, points[pick], uv[pick], image, masks)
+        self._images[key] = state
+        while len(self._images) > self._cache_images:
+            self._images.popitem(last=False)
+        return state
+
+    # --- per object -------------------------------------------------------------------------------
+    def _mesh_tokens(self, model_id: str) -> np.ndarray:
+        if model_id not in self._tokens:
+            mesh = self._mesh(model_id)
+            self._tokens[model_id] = self.tok.encode(mesh.vertices, mesh.faces)
+        return self._tokens[model_id]
+
+    def corners(self, state: _ImageState, k: int) -> np.ndarray:
+        """(8, 3) pose target of object k of the image: canonical AABB -> local -> world -> gravity -> normalized."""
+        rec = state.record
+        ob = rec.objects[k]
+        local = self._mesh(ob.model_id).local_corners()
+        grav = transform_points(rec.wrd2cam_rect @ ob.transform, local)
+        return state.transform.points(grav)
+
+    def __getitem__(self, index: int) -> dict:
+        if not 0 <= index < len(self.items):
+            raise IndexError(f"sample {index} out of range ({len(self.items)} samples)")
+        row, k = self.items[index]
+        state = self._image_state(row)
+        rec = state.record
+        ob = rec.objects[k]
+        rng = np.random.default_rng([self.seed, self.epoch, index, 1])
+        sel = state.index_map[erode3x3(state.masks[ob.inst_id])]
+        sel = sel[sel >= 0]
+        pick = sel[draw(len(sel), self.data.object_points, rng)]
+        corners = self.corners(state, k)
+        mesh = self._mesh(ob.model_id)
+        if self.stage == 1:
+            tokens, types = build_object_sequence(self.tok, corners)
+            num_faces = 0
+        else:
+            tokens, types = build_object_sequence(self.tok, corners, self._mesh_tokens(ob.model_id))
+            num_faces = len(mesh.faces)
+        st = state.transform
+        sample = {
+            "uid": rec.uid, "inst_id": ob.inst_id, "class_id": rec.object_class(ob.inst_id), "model_id": ob.model_id,
+            "image_key": f"{rec.uid}|{self.seed}|{self.epoch}|{int(self.augment)}",
+            "image": state.image,
+            "object_points": state.points[pick], "object_uv": state.uv[pick],
+            "scene_points": state.scene_points, "scene_uv": state.scene_uv,
+            "corners": corners.astype(np.float32), "tokens": tokens, "types": types, "num_faces": num_faces,
+            "normalization": {"centre": st.centre.copy(), "scale": st.scale, "yaw": st.yaw},
+        }
+        if state.normals is not None:
+            sample["object_normals"] = state.normals[pick]
+        return sample
+

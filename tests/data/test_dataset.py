@@ -1,0 +1,241 @@
+"""Per-object samples: frames after augmentation, observation-only normalization, jitter, determinism, collate."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+
+from pixarmesh.data.augment import fit_scene_transform, jitter_depth
+from pixarmesh.data.collate import LengthBucketSampler, collate_objects
+from pixarmesh.data.dataset import ObjectDataset
+from pixarmesh.data.front3d import PackedReader
+from pixarmesh.data.schema import DEPTH_STEP
+from pixarmesh.geometry.boxes import transform_points
+from pixarmesh.geometry.camera import padded_size
+from pixarmesh.schema import Config
+from pixarmesh.tokenizers.sequence import TokenType, parse_object_sequence
+
+SMALL = {"object_points": 1024, "scene_points": 2048, "min_object_points": 16}
+
+
+def _cfg(root, stage=1, **data):
+    cfg = Config()
+    cfg.data.root = str(root)
+    for k, v in {**SMALL, **data}.items():
+        setattr(cfg.data, k, v)
+    cfg.train.stage = stage
+    return cfg
+
+
+def _closest(points, vertices, faces):
+    """(distance (N,), unit face normal (N, 3)) of each point's closest point on the mesh."""
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(np.asarray(vertices, np.float32), np.asarray(faces, np.uint32))
+    q = np.asarray(points, np.float32)
+    ans = scene.compute_closest_points(q)
+    d = np.linalg.norm(ans["points"].numpy() - q, axis=1)
+    return d, ans["primitive_normals"].numpy()
+
+
+def _placed_canonical(ds, index):
+    """(vertices (V, 3), faces) of sample `index`'s canonical mesh placed in its normalized scene frame."""
+    row, k = ds.items[index]
+    state = ds._image_state(row)
+    ob = state.record.objects[k]
+    mesh = ds._mesh(ob.model_id)
+    local = mesh.vertices / mesh.scale + mesh.centre
+    grav = transform_points(state.record.wrd2cam_rect @ ob.transform, local)
+    return state.transform.points(grav), mesh.faces, state.transform.scale
+
+
+def _in_box(points, corners, tol):
+    """Box coordinates in [0, 1]^3 (up to tol) with corner 2 = (min, min, min) as origin."""
+    c = np.asarray(corners, np.float64)
+    axes = np.stack([c[3] - c[2], c[1] - c[2], c[6] - c[2]], axis=1)  # columns: x, y, z edges
+    a = np.linalg.solve(axes, (np.asarray(points) - c[2]).T).T
+    lens = np.linalg.norm(axes, axis=0)
+    return ((a >= -tol / lens) & (a <= 1 + tol / lens)).all(axis=1)
+
+
+def test_augmented_points_lie_on_their_mesh_and_inside_their_box(processed_toy_world):
+    cfg = _cfg(processed_toy_world, depth_jitter=0.0, point_normals=True)
+    ds = ObjectDataset(cfg, "train")
+    assert ds.augment and len(ds) >= 5
+    yaws = set()
+    for i in range(len(ds)):
+        s = ds[i]
+        v, f, scale = _placed_canonical(ds, i)
+        d, fn = _closest(s["object_points"], v, f)
+        assert np.median(d) <= DEPTH_STEP * scale, (i, np.median(d) / scale)
+        inside = _in_box(s["object_points"], s["corners"], tol=2 * DEPTH_STEP * scale)
+        assert inside.mean() > 0.97, (i, inside.mean())
+        # normals turned with the points: they match the mesh's face normals (up to sign) at most points
+        dots = np.abs(np.einsum("ij,ij->i", s["object_normals"], fn))
+        assert np.median(dots) > 0.9
+        np.testing.assert_allclose(np.linalg.norm(s["object_normals"], axis=1), 1, atol=1e-5)
+        assert np.abs(s["scene_points"]).max() <= 1.0 + 1e-6  # the shift is clipped inside [-1, 1]
+        yaws.add(round(s["normalization"]["yaw"], 6))
+    assert len(yaws) > 1 and max(abs(y) for y in yaws) <= np.deg2rad(45)
+
+
+def test_normalization_ignores_gt_boxes(processed_toy_world):
+    """Moving a GT box changes the pose target but nothing among the sample's inputs."""
+    cfg = _cfg(processed_toy_world)
+    a = ObjectDataset(cfg, "train")
+    reader = PackedReader(processed_toy_world)
+    table = reader.object_table("train")
+    moved = copy.deepcopy(table["transforms"])
+    for row in range(len(moved)):
+        for k in range(len(moved[row])):
+            moved[row][k][0][3] += 1.5  # translate every object 1.5 m along world x
+            moved[row][k][2][3] -= 0.7
+    table["transforms"] = moved
+    b = ObjectDataset(cfg, "train", reader=reader)
+    assert a.items == b.items
+    for i in range(len(a)):
+        sa, sb = a[i], b[i]
+        for key in ("image", "object_points", "object_uv", "scene_points", "scene_uv"):
+            np.testing.assert_array_equal(sa[key], sb[key])
+        np.testing.assert_array_equal(sa["normalization"]["centre"], sb["normalization"]["centre"])
+        assert sa["normalization"]["scale"] == sb["normalization"]["scale"]
+        assert not np.allclose(sa["corners"], sb["corners"])
+
+
+def test_test_time_scene_fits_the_bound_exactly(processed_toy_world):
+    ds = ObjectDataset(_cfg(processed_toy_world), "test")
+    assert not ds.augment
+    s = ds[0]
+    st = ds._image_state(ds.items[0][0])
+    assert s["normalization"]["yaw"] == 0.0
+    assert np.abs(st.points).max() == pytest.approx(0.95, abs=1e-6)  # all observed points span [-b, b] on one axis
+    ext = st.points.max(0) + st.points.min(0)
+    np.testing.assert_allclose(ext, 0, atol=1e-5)  # centred on the observations' AABB
+
+
+def test_object_uv_points_back_to_the_object_mask(processed_toy_world):
+    ds = ObjectDataset(_cfg(processed_toy_world), "train")
+    s = ds[0]
+    st = ds._image_state(ds.items[0][0])
+    h, w = st.index_map.shape
+    hp, wp = padded_size(h, w)
+    cols = np.rint((s["object_uv"][:, 0] + 1) / 2 * wp - 0.5).astype(int)
+    rows = np.rint((s["object_uv"][:, 1] + 1) / 2 * hp - 0.5).astype(int)
+    assert st.masks[s["inst_id"]][rows, cols].all()
+    assert (st.index_map[rows, cols] >= 0).all()
+
+
+def test_depth_jitter_is_real():
+    rng = np.random.default_rng(0)
+    d = np.full((200, 300), 3.0, np.float32)
+    d[:10] = np.nan
+    j = jitter_depth(d, 0.02, rng)
+    assert np.isnan(j[:10]).all()
+    assert (j[10:] - 3.0).std() == pytest.approx(0.02, rel=0.05)
+    assert abs((j[10:] - 3.0).mean()) < 1e-3
+
+
+def test_depth_jitter_moves_the_sample_points_off_the_mesh(processed_toy_world):
+    on = ObjectDataset(_cfg(processed_toy_world, depth_jitter=0.05), "train")
+    off = ObjectDataset(_cfg(processed_toy_world, depth_jitter=0.0), "train")
+    grow = []
+    for ds in (off, on):
+        v, f, scale = _placed_canonical(ds, 0)
+        d, _ = _closest(ds[0]["object_points"], v, f)
+        grow.append(np.mean(d) / scale)  # metres
+    assert grow[1] > grow[0] + 0.01
+
+
+def test_samples_are_deterministic_per_seed_epoch_index(processed_toy_world):
+    cfg = _cfg(processed_toy_world)
+    a, b = ObjectDataset(cfg, "train"), ObjectDataset(cfg, "train")
+    for i in (0, len(a) - 1):
+        sa, sb = a[i], b[i]
+        np.testing.assert_array_equal(sa["object_points"], sb["object_points"])
+        np.testing.assert_array_equal(sa["scene_points"], sb["scene_points"])
+        np.testing.assert_array_equal(sa["tokens"], sb["tokens"])
+    b[len(b) - 1], b[0]  # access order does not matter
+    np.testing.assert_array_equal(a[0]["object_points"], b[0]["object_points"])
+    b.set_epoch(1)
+    assert not np.array_equal(a[0]["object_points"], b[0]["object_points"])
+    c = ObjectDataset(cfg, "train", seed=5)
+    assert not np.array_equal(a[0]["scene_points"], c[0]["scene_points"])
+
+
+def test_stage1_and_stage2_sequences_carry_the_pose(processed_toy_world):
+    s1 = ObjectDataset(_cfg(processed_toy_world, stage=1), "val")
+    s2 = ObjectDataset(_cfg(processed_toy_world, stage=2), "val")
+    tok = s1.tok
+    for ds, stage1 in ((s1, True), (s2, False)):
+        s = ds[0]
+        parsed = parse_object_sequence(tok, s["tokens"], stage1=stage1)
+        assert parsed.complete and parsed.error is None
+        np.testing.assert_allclose(parsed.corners, s["corners"], atol=2 / tok.resolution)
+    assert len(s1[0]["tokens"]) == tok.pose_length + 2 and s1[0]["num_faces"] == 0
+    sample = s2[0]
+    mesh = s2._mesh(sample["model_id"])
+    assert sample["num_faces"] == len(mesh.faces)
+    assert len(sample["tokens"]) == s2.lengths()[0]
+
+
+def test_too_few_points_are_skipped_and_counted(processed_toy_world):
+    ds = ObjectDataset(_cfg(processed_toy_world, min_object_points=10**7), "train")
+    total = sum(len(x) for x in PackedReader(processed_toy_world).object_table("train")["inst_ids"])
+    assert len(ds) == 0 and ds.skipped["too few valid points"] == total
+
+
+def test_predicted_depth_and_masks_switches(processed_toy_world):
+    gt = ObjectDataset(_cfg(processed_toy_world), "train")
+    pred = ObjectDataset(_cfg(processed_toy_world, depth="pred", masks="pred"), "train")
+    assert pred.skipped["no matching predicted mask"] >= 1  # the missed object / merged pair
+    assert 0 < len(pred) <= len(gt)
+    row, k = pred.items[0]
+    sp, sg = pred[0], gt[gt.items.index((row, k))]
+    assert not np.array_equal(sp["scene_points"], sg["scene_points"])  # scale/shift-perturbed depth
+
+
+def test_collate_shares_images_and_pads(processed_toy_world):
+    ds = ObjectDataset(_cfg(processed_toy_world, stage=2), "train")
+    samples = [ds[i] for i in range(min(len(ds), 5))]
+    batch = collate_objects(samples, ds.tok.pad_id)
+    uids = [s["uid"] for s in samples]
+    assert batch["images"].shape[0] == len(set(uids)) == batch["scene_points"].shape[0] == len(batch["normalization"])
+    for i, s in enumerate(samples):
+        j = int(batch["image_index"][i])
+        np.testing.assert_array_equal(batch["images"][j].numpy(), s["image"])
+        n = len(s["tokens"])
+        np.testing.assert_array_equal(batch["tokens"][i, :n].numpy(), s["tokens"])
+        assert (batch["tokens"][i, n:] == ds.tok.pad_id).all()
+        assert (batch["types"][i, n:] == int(TokenType.PAD)).all()
+        assert batch["attention_mask"][i].sum() == n
+    assert batch["object_points"].shape == (len(samples), SMALL["object_points"], 3)
+    assert batch["tokens"].dtype.is_floating_point is False and str(batch["types"].dtype) == "torch.int8"
+
+
+def test_length_bucket_sampler_covers_everything_and_groups_lengths():
+    rng = np.random.default_rng(0)
+    lengths = rng.integers(30, 3000, 1000)
+    s = LengthBucketSampler(lengths, 16, seed=1, pool_batches=20)
+    batches = list(s)
+    flat = sorted(i for b in batches for i in b)
+    assert flat == list(range(1000)) and len(batches) == len(s)
+    pad = sum(len(b) * lengths[b].max() - lengths[b].sum() for b in batches)
+    rnd = [rng.permutation(1000)[i : i + 16] for i in range(0, 1000, 16)]
+    pad_random = sum(len(b) * lengths[b].max() - lengths[b].sum() for b in rnd)
+    assert pad < pad_random / 5
+    assert list(s) == batches  # deterministic per (seed, epoch)
+    s.set_epoch(1)
+    assert list(s) != batches
+
+
+def test_scene_transform_round_trip_and_shift_clipping():
+    rng = np.random.default_rng(3)
+    p = rng.normal(size=(500, 3)) * [2, 1, 3] + [1, 0, 4]
+    st = fit_scene_transform(p, 0.8, yaw=0.3, shift=np.array([5.0, -5.0, 0.1]))
+    q = st.points(p)
+    assert np.abs(q).max() <= 1 + 1e-9 and np.isclose(np.abs(q).max(), 1.0)  # clipped at the [-1, 1] wall
+    np.testing.assert_allclose(st.inverse_points(q), p, atol=1e-9)
+    np.testing.assert_allclose(transform_points(st.matrix(), p), q, atol=1e-9)
