@@ -84,6 +84,28 @@ def _loop_lengths(f, k, faces, nbr, nbr_edge, visited, max_steps):
 
 
 @njit(cache=True)
+def _open_sides(g, nbr, visited):
+    """How many neighbours of face g are still unvisited (0 to 3)."""
+    count = 0
+    for j in range(3):
+        h = nbr[g, j]
+        if h >= 0 and not visited[h]:
+            count += 1
+    return count
+
+
+@njit(cache=True)
+def _restart_face(f, nbr, visited):
+    """Where to start a sub-mesh near face f: an open neighbour whose only open side is f (the end
+    of a path, which a strip started at f would strand), else f itself."""
+    for j in range(3):
+        h = nbr[f, j]
+        if h >= 0 and not visited[h] and _open_sides(h, nbr, visited) == 1:
+            return h
+    return f
+
+
+@njit(cache=True)
 def _choose_entry(f, nbr, visited):
     """Entry edge for a face that starts a sub-mesh: one whose far side is done (visited or border),
     so both other edges stay open; edge 0 when all three are open."""
@@ -103,18 +125,23 @@ def _emit_vertex(out, n, verts, v, coord0):
 
 
 @njit(cache=True)
-def traverse(faces, verts, nbr, nbr_edge, order, coord0, tok_l, tok_r, tok_bom):
+def traverse(faces, verts, nbr, nbr_edge, order, coord0, tok_l, tok_r, tok_bom, tie_left):
     """Token stream (T,) int64 and sub-mesh count for a cleaned quantized mesh.
 
     `faces` (F, 3), `verts` (V, 3) grid coordinates, `nbr`/`nbr_edge` from `half_edge_neighbors`,
     `order` (F,) the start-face priority (faces sorted by centre (y, z, x)). Each sub-mesh is
     BOM + 9 coordinates, each further face L|R + 3 coordinates.
 
-    Walk rule at a face whose two far edges both lead to unvisited faces: if its tip vertex is new
-    (no visited face touches it) go L, which peels a fan around the `end` vertex and keeps the strip
-    spiralling along the boundary; otherwise the visited boundary splits into two loops at the tip:
-    go into the side with the shorter loop and push the other side, restarted later as a new
-    sub-mesh. With one open side, go there; with none, the strip ends and the stack is popped.
+    Walk rule at a face whose two far edges both lead to unvisited faces (the other side is pushed
+    on a stack and restarted later as a new sub-mesh if it is still unvisited then):
+    1. go to the side with fewer open sides of its own (Warnsdorff's rule for Hamiltonian paths:
+       the more constrained face first, so it is not stranded; this hugs the visited boundary);
+    2. on a tie, if the tip vertex is new (no visited face touches it), go L when `tie_left`, else R:
+       always turning the same way peels fans and keeps the strip spiralling along the boundary;
+    3. on a tie with a visited tip, the visited boundary splits into two loops at the tip: go into
+       the side whose loop is shorter (the `tie_left` side if the walk does not close).
+    With one open side the walk goes there; with none the strip ends and the stack is popped. A
+    sub-mesh starts at the popped face, or at its open neighbour that is the end of a path.
     """
     num_faces = faces.shape[0]
     out = np.empty(10 * num_faces, np.int64)
@@ -135,6 +162,8 @@ def traverse(faces, verts, nbr, nbr_edge, order, coord0, tok_l, tok_r, tok_bom):
             f = stack[sp]
             if visited[f]:
                 continue
+            if f != order[oi]:  # a component starts at its lowest face
+                f = _restart_face(f, nbr, visited)
             k = _choose_entry(f, nbr, visited)
             submeshes += 1
             out[n] = tok_bom
@@ -156,11 +185,15 @@ def traverse(faces, verts, nbr, nbr_edge, order, coord0, tok_l, tok_r, tok_bom):
                 if gr >= 0 and visited[gr]:
                     gr = -1
                 if gl >= 0 and gr >= 0:
-                    go_left = True
-                    if not tip_is_new:
+                    open_l = _open_sides(gl, nbr, visited)
+                    open_r = _open_sides(gr, nbr, visited)
+                    go_left = tie_left
+                    if open_l != open_r:
+                        go_left = open_l < open_r
+                    elif not tip_is_new:
                         len_a, len_b = _loop_lengths(f, k, faces, nbr, nbr_edge, visited, max_steps)
-                        if len_a >= 0 and len_a <= len_b:
-                            go_left = False  # loop A holds the R gate
+                        if len_a >= 0:
+                            go_left = len_a > len_b  # loop A holds the R gate
                     stack[sp] = gr if go_left else gl
                     sp += 1
                 elif gl >= 0:

@@ -33,9 +33,12 @@ Decoding: BOM gives face (c, a, b) = (a, b, c) and state (c, a, b); `R d` gives 
 
 Encoder (see `_edgerunner_traversal`): `quantize_mesh` first (merge cells, drop degenerate and
 duplicate faces and unused vertices); faces are sorted by centre (y, z, x) and each connected
-component is walked from its lowest face; at a split the walk takes the side whose boundary loop is
-shorter and restarts the other side later as a new sub-mesh. Boundary, non-manifold and
-inconsistently oriented edges behave as borders, so every input face is emitted exactly once.
+component is walked from its lowest face. Where both far edges lead on, the walk takes the face with
+fewer open sides (Warnsdorff's rule), then on a tie keeps turning one way (a spiral that peels fans
+along the boundary) or, at a split, takes the side whose boundary loop is shorter; the other side is
+restarted later as a new sub-mesh. Both handednesses are tried and the shorter stream is kept.
+Boundary, non-manifold and inconsistently oriented edges behave as borders, so every input face is
+emitted exactly once and keeps its orientation.
 Decoding merges vertices by grid cell and never raises, whatever the integer sequence.
 """
 
@@ -85,9 +88,14 @@ class EdgeRunnerTokenizer(MeshTokenizer):
         nbr, nbr_edge = half_edge_neighbors(tris, len(grid))  # (F, 3) each
         centre = grid[tris].sum(axis=1)  # (F, 3) three times the centre, exact integers
         order = np.lexsort((centre[:, 0], centre[:, 2], centre[:, 1])).astype(np.int64)  # by (y, z, x)
-        tokens, submeshes = traverse(tris, grid, nbr, nbr_edge, order, self.coord_offset,
-                                     self.l_id, self.r_id, self.bom_id)
-        return tokens, int(submeshes)
+        # the walk itself is ~0.1 ms at 5k faces: run both tie-break handednesses, keep the shorter
+        best, best_sub = None, 0
+        for tie_left in (True, False):
+            tokens, submeshes = traverse(tris, grid, nbr, nbr_edge, order, self.coord_offset,
+                                         self.l_id, self.r_id, self.bom_id, tie_left)
+            if best is None or submeshes < best_sub:
+                best, best_sub = tokens, submeshes
+        return best, int(best_sub)
 
     def decode(self, tokens: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         toks = _as_int64(tokens)
