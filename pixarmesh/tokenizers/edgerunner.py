@@ -73,12 +73,10 @@ class EdgeRunnerTokenizer(MeshTokenizer):
         self.resolution = resolution
         self.sep_id = self.coord_offset + resolution
         self.vocab_size = self.sep_id + 1
-        self.last_submeshes = 0  # sub-meshes in the last `encode` output (for statistics)
 
     # --- mesh -------------------------------------------------------------------------------------
     def encode(self, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-        tokens, self.last_submeshes = self.encode_with_stats(vertices, faces)
-        return tokens
+        return self.encode_with_stats(vertices, faces)[0]
 
     def encode_with_stats(self, vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, int]:
         """(tokens (T,) int64, number of sub-meshes) of a mesh; see the module docstring."""

@@ -143,3 +143,15 @@ def test_iou_symmetric_bounded_and_matches_sampling(centers, sizes, ya, yb):
     va, vb = np.prod(sizes[:3]), np.prod(sizes[3:])
     inter = in_b.all(axis=1).mean() * va
     assert iou == pytest.approx(inter / (va + vb - inter), abs=0.02)
+
+
+def test_fit_of_a_flat_mesh_box_and_empty_boxes():
+    # a flat canonical mesh (no extent in Y): that axis keeps scale 1, the rest is still exact
+    local = aabb_corners([-0.5, 0.0, -0.25], [0.5, 0.0, 0.25])
+    truth = np.eye(4)
+    truth[:3, :3] = rotation_y(1.1) * [0.4, 1.0, 0.8]
+    truth[:3, 3] = [0.2, -0.3, 0.1]
+    fit = fit_box_transform(local, transform_points(truth, local))
+    assert np.allclose(fit, truth, atol=1e-12)
+    flat = box_corners([0, 0, 0], [1, 0, 1], 0)
+    assert box_iou(flat, flat) == 0.0 and box_volume(flat) == 0.0
