@@ -32,3 +32,14 @@ def toy_world(tmp_path_factory):
     root = tmp_path_factory.mktemp("toy") / "world"
     generate_toy_world(root, TOY_SCENES, TOY_SEED, TOY_HEIGHT, TOY_WIDTH)
     return root
+
+
+@pytest.fixture(scope="session")
+def processed_toy_world(toy_world):
+    """The toy world plus `processed/` from the real preprocessing (light settings: q = 512, 800 faces)."""
+    from pixarmesh.preprocess import run_preprocess
+
+    summary = run_preprocess(toy_world / "meshes", toy_world / "processed", workers=1, progress=False,
+                             qs=(512,), targets=(800,), hausdorff_samples=2000)
+    assert summary["ok"] == summary["total"], summary
+    return toy_world
