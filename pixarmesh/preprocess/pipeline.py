@@ -28,6 +28,7 @@ def candidates_for(
 ) -> list[tuple[Candidate, np.ndarray, np.ndarray]]:
     """Every (candidate, vertices (V', 3), faces (F', 3)) of a canonical-frame mesh."""
     targets = sorted(targets)
+    lo, hi = vertices.min(axis=0), vertices.max(axis=0)  # the original's AABB
     out = []
     for q in qs:
         mv, mf = merge_close_vertices(vertices, faces, 1.0 / q)
@@ -42,6 +43,9 @@ def candidates_for(
                 cv, cf = quadric_decimate(bv, bf, t)
                 if len(cf) > t or len(cf) == 0:
                     continue
+                # optimal placement may push a vertex a little outside the original's AABB: clamp it
+                # back (projection onto the box never moves a point away from the surface inside it)
+                cv = np.clip(cv, lo, hi)
             h = hausdorff_distance(cv, cf, vertices, faces, hausdorff_samples)
             out.append((Candidate(q, t, len(cf), len(cv), h), cv, cf))
             if len(pf) <= t:

@@ -1,0 +1,67 @@
+"""Hand-built test meshes for the preprocessing tests: tessellated planes, voxel solids, sample scans."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+
+def grid_plane(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The square [-1, 1]^2 at z = 0 as an n x n grid of quads, 2 triangles each (2 n^2 faces)."""
+    xs = np.linspace(-1.0, 1.0, n + 1)
+    gx, gy = np.meshgrid(xs, xs, indexing="ij")
+    v = np.stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)], axis=1)  # ((n+1)^2, 3)
+    idx = np.arange((n + 1) ** 2).reshape(n + 1, n + 1)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    return v, np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+
+
+def voxel_surface(occupied: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The closed, outward-oriented boundary of a set of unit voxels (2 triangles per exposed face)."""
+    occ = np.pad(np.asarray(occupied, bool), 1)
+    index: dict[tuple, int] = {}
+    faces = []
+    for axis in range(3):
+        u, w = [a for a in range(3) if a != axis]
+        step = np.diff(occ.astype(np.int8), axis=axis)  # +1: empty -> full along +axis
+        for cell in zip(*np.nonzero(step)):
+            base = list(cell)
+            base[axis] += 1
+            quad = []
+            for du, dw in ((0, 0), (1, 0), (1, 1), (0, 1)):
+                p = list(base)
+                p[u] += du
+                p[w] += dw
+                quad.append(index.setdefault(tuple(p), len(index)))
+            # (u, w, axis) is a right-handed frame iff (w - u) % 3 == 1; a +1 step faces -axis
+            if (step[cell] > 0) == ((w - u) % 3 == 1):
+                quad = quad[::-1]
+            faces += [[quad[0], quad[1], quad[2]], [quad[0], quad[2], quad[3]]]
+    vertices = np.array(sorted(index, key=index.get), np.float64)
+    return vertices, np.array(faces, np.int64)
+
+
+def sample_mesh_path(name: str) -> str:
+    """A scan shipped in pymeshlab's package folder (tests/sample_meshes)."""
+    import pymeshlab
+
+    return os.path.join(os.path.dirname(pymeshlab.__file__), "tests", "sample_meshes", name)
+
+
+def surface_distance_hausdorff(a_vertices, a_faces, b_vertices, b_faces, samples: int = 20000, seed: int = 0) -> float:
+    """Independent symmetric Hausdorff estimate: trimesh surface samples (plus vertices) of each mesh,
+    exact nearest-surface distances to the other (open3d ray-casting scene), max of both directions."""
+    import open3d as o3d
+    import trimesh
+
+    out = 0.0
+    meshes = [trimesh.Trimesh(a_vertices, a_faces, process=False), trimesh.Trimesh(b_vertices, b_faces, process=False)]
+    for src, dst in ((meshes[0], meshes[1]), (meshes[1], meshes[0])):
+        pts, _ = trimesh.sample.sample_surface(src, samples, seed=seed)
+        pts = np.concatenate([pts, src.vertices])  # (samples + V, 3)
+        scene = o3d.t.geometry.RaycastingScene()
+        scene.add_triangles(o3d.core.Tensor(dst.vertices.astype(np.float32)), o3d.core.Tensor(dst.faces.astype(np.uint32)))
+        dist = scene.compute_distance(o3d.core.Tensor(pts.astype(np.float32))).numpy()
+        out = max(out, float(dist.max()))
+    return out

@@ -1,0 +1,72 @@
+"""process_mesh on hand-made cases: flat shapes, bad input, token limits and tokenizer failures."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from pixarmesh.preprocess.pipeline import process_mesh
+
+
+def _tessellated_box():
+    box = trimesh.creation.box((2.0, 1.0, 4.0))
+    box.apply_translation([10.0, -3.0, 5.0])
+    for _ in range(4):
+        box = box.subdivide()
+    return box.vertices, box.faces
+
+
+def test_tessellated_box_becomes_12_faces_in_the_canonical_frame():
+    v, f = _tessellated_box()
+    record, (cv, cf) = process_mesh(v, f, tokenizers=())
+    assert len(f) == 3072 and record["faces"] == 12 and record["vertices"] == 8
+    assert record["target_faces"] == 800 and record["hausdorff"] < 1e-6
+    assert record["centre"] == pytest.approx([10.0, -3.0, 5.0]) and record["scale"] == pytest.approx(0.95 * 2 / 4.0)
+    assert np.allclose(np.unique(np.abs(cv), axis=0), [[0.475, 0.2375, 0.95]])  # the canonical box corners
+    # one candidate per q: the planar result meets the smallest target, larger ones are not tried
+    assert [(c["q"], c["target_faces"]) for c in record["candidates"]] == [(q, 800) for q in (128, 256, 512, 1024)]
+
+
+def test_bad_inputs_raise_value_errors():
+    v, f = _tessellated_box()
+    bad = v.copy()
+    bad[3, 1] = np.nan
+    with pytest.raises(ValueError, match="NaN or infinite"):
+        process_mesh(bad, f, tokenizers=())
+    with pytest.raises(ValueError, match="no faces"):
+        process_mesh(v, np.zeros((0, 3), np.int64), tokenizers=())
+    with pytest.raises(ValueError, match="out of range"):
+        process_mesh(v, f + len(v), tokenizers=())
+
+
+def test_max_tokens_rejects_with_the_reason():
+    from pixarmesh.tokenizers import build_tokenizer
+
+    v, f = _tessellated_box()
+    free, (cv, cf) = process_mesh(v, f, tokenizers=("edgerunner", "bpt"))
+    n_er, n_bpt = (len(build_tokenizer(t).encode(cv, cf)) for t in ("edgerunner", "bpt"))
+    assert free["status"] == "ok" and free["tokens"] == {"edgerunner": n_er, "bpt": n_bpt}
+    assert n_er == 1 + 9 + 11 * 4 and n_bpt < n_er  # one EdgeRunner strip: BOM + 3 vertices, then L/R + tip
+    limit = n_bpt
+    record, _ = process_mesh(v, f, tokenizers=("edgerunner", "bpt"), max_tokens=limit)
+    assert record["status"] == "rejected" and record["reason"] == f"edgerunner: {n_er} tokens > {limit}"
+    ok, _ = process_mesh(v, f, tokenizers=("edgerunner", "bpt"), max_tokens=n_er)
+    assert ok["status"] == "ok" and "reason" not in ok
+
+
+def test_a_tokenizer_failure_is_recorded_not_raised(monkeypatch):
+    from pixarmesh.preprocess import tokens
+    from pixarmesh.tokenizers import build_tokenizer
+
+    class Broken:
+        def encode(self, vertices, faces):
+            raise ValueError("cannot encode this")
+
+    monkeypatch.setattr(tokens, "_tokenizer", lambda name: Broken() if name == "bpt" else build_tokenizer(name))
+    v, f = _tessellated_box()
+    record, _ = process_mesh(v, f, tokenizers=("edgerunner", "bpt"))
+    assert record["status"] == "ok" and record["tokens"] == {"edgerunner": 54, "bpt": None}
+    assert record["token_errors"] == {"bpt": "ValueError: cannot encode this"}
+    rejected, _ = process_mesh(v, f, tokenizers=("edgerunner", "bpt"), max_tokens=1000)
+    assert rejected["status"] == "rejected" and rejected["reason"].startswith("bpt: token count unavailable")
