@@ -33,6 +33,11 @@ def build_parser() -> argparse.ArgumentParser:
     info.add_argument("overrides", nargs="*", help="section.key=value overrides (values parsed as YAML)")
     info.set_defaults(func=_run_model_info)
 
+    p = sub.add_parser("train", help="train or resume (one process, or many under torchrun / SLURM)")
+    p.add_argument("--config", required=True, help="YAML config file")
+    p.add_argument("overrides", nargs="*", help="section.key=value overrides (values parsed as YAML)")
+    p.set_defaults(func=_run_train)
+
     p = sub.add_parser("demo", help="run the pipeline on the embedded toy world (what `make demo` runs)")
     p.add_argument("--out", default="runs/demo", help="output folder")
     p.set_defaults(func=_run_demo)
@@ -84,6 +89,27 @@ def _run_model_info(args: argparse.Namespace) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(json.dumps(model_info(cfg)))
+    return 0
+
+
+EXIT_PREEMPTED = 3  # `pixarmesh train` stopped by SIGTERM/SIGUSR1 after saving: requeue and resume
+
+
+def _run_train(args: argparse.Namespace) -> int:
+    from pixarmesh.config import ConfigError, load_config
+
+    try:
+        cfg = load_config(args.config, args.overrides)
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    from pixarmesh.train.trainer import train
+
+    result = train(cfg)
+    if result.stopped_early:
+        print(f"stopped by {result.stopped_early} at step {result.step}; checkpoint saved in "
+              f"{cfg.train.run_dir}/checkpoints (rerun the same command to resume)", file=sys.stderr)
+        return EXIT_PREEMPTED
     return 0
 
 

@@ -1,8 +1,10 @@
-"""A small in-memory `TrainingData` for trainer tests: real token sequences, random observations.
+"""Synthetic `TrainingData`: real token sequences, random observations — for trainer tests and benchmarks.
 
 Each sample is one object of its own image, deterministic per (seed, epoch, index): the geometry is
 fixed per index and a small per-epoch jitter stands in for augmentation, so tests can tell epochs
-apart. `collate` pads like the data layer's collate and follows the batch contract.
+apart. `collate` pads like the data layer's collate and follows the batch contract. With
+`mesh_tokens`, every sample carries a random mesh-token stream of exactly that length instead of an
+encoded mesh, to benchmark paper-scale sequence lengths.
 """
 
 from __future__ import annotations
@@ -13,9 +15,14 @@ import torch
 from pixarmesh.tokenizers.sequence import build_object_sequence
 
 
+def _content_id(tokenizer) -> int:
+    """A token id that is neither special nor out of range (the first pose id)."""
+    return int(tokenizer.pose_token_sets()[0][0])
+
+
 class SyntheticObjects:
     def __init__(self, tokenizer, count: int = 24, points: int = 32, image_hw=(28, 28), seed: int = 0,
-                 stage: int = 2):
+                 stage: int = 2, mesh_tokens: int | None = None):
         self.tok = tokenizer
         self.count, self.points, self.hw, self.seed, self.stage = count, points, image_hw, seed, stage
         self._seqs = []
@@ -24,7 +31,12 @@ class SyntheticObjects:
             corners = rng.uniform(-0.9, 0.9, size=(8, 3))
             f = int(rng.integers(1, 5))
             v = rng.uniform(-0.9, 0.9, size=(3 * f, 3))
-            mesh = None if stage == 1 else tokenizer.encode(v, np.arange(3 * f).reshape(-1, 3))
+            if stage == 1:
+                mesh = None
+            elif mesh_tokens is not None:  # length-only stand-in for speed measurements
+                mesh = np.full(mesh_tokens, _content_id(tokenizer), dtype=np.int64)
+            else:
+                mesh = tokenizer.encode(v, np.arange(3 * f).reshape(-1, 3))
             self._seqs.append((build_object_sequence(tokenizer, corners, mesh), f))
         self.lengths = np.array([len(s[0][0]) for s in self._seqs])
 

@@ -157,7 +157,7 @@ def train(cfg: Config, data: TrainingData | None = None, val_data: TrainingData 
         with contextlib.suppress(FileNotFoundError, KeyError):
             val_data = _default_data(cfg, cfg.data.val_split, tokenizer)
     plan = BatchPlan(num_samples=len(data), global_batch=t.global_batch_size, micro_batch=t.micro_batch_size,
-                     world_size=dist.world_size, seed=t.seed)
+                     world_size=dist.world_size, seed=t.seed, bucket_window=t.bucket_window)
     lengths = np.asarray(data.lengths)
 
     torch.manual_seed(t.seed)
