@@ -1,0 +1,117 @@
+"""The runner and `pixarmesh preprocess`: bad files are counted, the rest finish, reruns resume."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+
+import numpy as np
+import pytest
+import trimesh
+from preprocess_meshes import sample_mesh_path
+
+from pixarmesh import cli
+from pixarmesh.preprocess import run_preprocess
+from pixarmesh.preprocess.mesh_io import load_mesh
+from pixarmesh.preprocess.sdf_shapes import sdf_mesh
+
+GOOD = ["cube", "a/b/torus", "scene", "shape"]
+BAD = {"broken": "unreadable", "a/nan": "NaN or infinite", "points": "no faces", "a/empty": "empty"}
+
+
+def _write(path, data):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(data) if isinstance(data, bytes) else path.write_text(data)
+
+
+@pytest.fixture()
+def input_folder(tmp_path):
+    root = tmp_path / "in"
+    root.mkdir()
+    shutil.copy(sample_mesh_path("cube.obj"), root / "cube.obj")
+    v, f = sdf_mesh("torus", 24)
+    _write(root / "a/b/torus.ply", trimesh.Trimesh(v, f, process=False).export(file_type="ply"))
+    scene = trimesh.Scene()
+    scene.add_geometry(trimesh.creation.box((1, 1, 1)), node_name="a")
+    scene.add_geometry(trimesh.creation.box((1, 2, 1)), node_name="b", transform=trimesh.transformations.translation_matrix([3, 0, 0]))
+    _write(root / "scene.glb", scene.export(file_type="glb"))
+    v, f = sdf_mesh("sphere", 20)
+    _write(root / "shape.off", trimesh.Trimesh(v, f, process=False).export(file_type="off"))
+    _write(root / "broken.ply", "this is not a mesh\n")
+    _write(root / "a/nan.obj", "v 0 0 0\nv 1 0 nan\nv 0 1 0\nf 1 2 3\n")
+    _write(root / "points.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\n")
+    _write(root / "a/empty.obj", "")
+    _write(root / "notes.txt", "not a mesh suffix: ignored\n")
+    return root
+
+
+@pytest.mark.slow
+def test_bad_files_are_counted_the_rest_finish_and_a_rerun_skips(input_folder, tmp_path):
+    out = tmp_path / "out"
+    rc = cli.main(["preprocess", str(input_folder), "--out", str(out), "--workers", "2", "--no-progress"])
+    assert rc == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert (summary["total"], summary["ok"], summary["failed"], summary["skipped"]) == (8, 4, 4, 0)
+    reasons = {os.path.relpath(f["source"], input_folder): f["reason"] for f in summary["failures"]}
+    assert set(reasons) == {f"{k}.{'ply' if k == 'broken' else 'obj'}" for k in BAD}
+    for name, why in BAD.items():
+        reason = next(r for k, r in reasons.items() if k.startswith(name + "."))
+        assert why in reason and str(input_folder / name) in reason
+    for name in GOOD:
+        record = json.loads((out / f"{name}.json").read_text())
+        v, f = load_mesh(out / f"{name}.ply")
+        assert record["status"] == "ok" and record["faces"] == len(f) and record["vertices"] == len(v)
+        assert set(record) >= {"source", "q", "target_faces", "faces", "vertices", "hausdorff", "centre", "scale", "tokens"}
+        assert all(isinstance(record["tokens"][t], int) for t in ("edgerunner", "bpt"))
+    for name in BAD:
+        assert not (out / f"{name}.json").exists() and not (out / f"{name}.ply").exists()
+    assert summary["faces"]["count"] == 4 and summary["faces"]["mean"] == pytest.approx(
+        np.mean([json.loads((out / f"{n}.json").read_text())["faces"] for n in GOOD])
+    )
+    assert summary["tokens"]["edgerunner"]["count"] == 4
+    # the GLB scene: two boxes (node transforms applied) -> 24 faces; the record maps back to local
+    scene = json.loads((out / "scene.json").read_text())
+    assert scene["faces"] == 24
+    v, _ = load_mesh(out / "scene.ply")
+    local = v / scene["scale"] + np.array(scene["centre"])
+    assert np.allclose(local.min(0), [-0.5, -1.0, -0.5]) and np.allclose(local.max(0), [3.5, 1.0, 0.5])
+    assert not list(out.rglob("*.tmp"))  # nothing half-written
+
+    stamps = {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.suffix in (".json", ".ply") and p.name != "summary.json"}
+    again = run_preprocess(input_folder, out, workers=1, progress=False)
+    assert (again["skipped"], again["processed"], again["ok"], again["failed"]) == (4, 4, 4, 4)
+    assert {p: p.stat().st_mtime_ns for p in stamps} == stamps  # finished meshes were not recomputed
+    assert again["faces"] == summary["faces"]
+
+
+def test_max_tokens_rejects_and_a_rerun_keeps_the_rejection(tmp_path):
+    shutil.copy(sample_mesh_path("cube.obj"), tmp_path / "cube.obj")
+    v, f = sdf_mesh("sphere", 20)
+    _write(tmp_path / "sphere.ply", trimesh.Trimesh(v, f, process=False).export(file_type="ply"))
+    listing = tmp_path / "meshes.txt"
+    listing.write_text("# two meshes\ncube.obj\n\n" + str(tmp_path / "sphere.ply") + "\n")
+    out = tmp_path / "out"
+    summary = run_preprocess(listing, out, max_tokens=100, progress=False, tokenizers=("edgerunner",))
+    assert (summary["total"], summary["ok"], summary["rejected"]) == (2, 1, 1)
+    assert (out / "cube.json").exists() and (out / "cube.ply").exists()
+    rejected = json.loads((out / "sphere.rejected.json").read_text())
+    assert rejected["status"] == "rejected" and rejected["tokens"]["edgerunner"] > 100
+    assert rejected["reason"] == f"edgerunner: {rejected['tokens']['edgerunner']} tokens > 100"
+    assert not (out / "sphere.ply").exists() and not (out / "sphere.json").exists()
+    assert summary["rejections"] == [{"source": str(tmp_path / "sphere.ply"), "reason": rejected["reason"]}]
+    again = run_preprocess(listing, out, max_tokens=100, progress=False, tokenizers=("edgerunner",))
+    assert (again["skipped"], again["processed"], again["rejected"]) == (2, 0, 1)
+
+
+def test_an_output_folder_inside_the_input_is_not_read_back(tmp_path):
+    shutil.copy(sample_mesh_path("cube.obj"), tmp_path / "cube.obj")
+    first = run_preprocess(tmp_path, tmp_path / "processed", progress=False, tokenizers=())
+    second = run_preprocess(tmp_path, tmp_path / "processed", progress=False, tokenizers=())
+    assert first["total"] == second["total"] == 1 and second["skipped"] == 1
+
+
+def test_a_missing_input_is_a_usage_error(tmp_path, capsys):
+    assert cli.main(["preprocess", str(tmp_path / "nope"), "--out", str(tmp_path / "out")]) == 2
+    assert "neither a folder nor a list file" in capsys.readouterr().err
+    assert cli.main(["preprocess", str(tmp_path), "--out", str(tmp_path / "o"), "--tokenizers", "nope"]) == 2
