@@ -83,7 +83,8 @@ def fit_box_transform(local_corners, scene_corners) -> np.ndarray:
 
     DESIGN §3: centre both corner sets; the XZ least squares gives A = R_y(θ)·diag(sx, sz) =
     [[a, b], [c, d]], so sx = hypot(a, c), sz = hypot(b, d) and θ is the circular mean of
-    atan2(-c, a) and atan2(b, d); sy is the 1-D least squares on Y; t = μQ − R_y(θ)(s ⊙ μP).
+    atan2(-c, a) and atan2(b, d) (weighted by each axis's squared scene extent, so a thin box's
+    short axis does not spoil the yaw); sy is the 1-D least squares on Y; t = μQ − R_y(θ)(s ⊙ μP).
     An axis along which the local box is flat (no extent) gets scale 1 and does not vote on θ.
     """
     p = _check_corners(local_corners, "local corners")
@@ -97,12 +98,17 @@ def fit_box_transform(local_corners, scene_corners) -> np.ndarray:
     extent = np.ptp(pc, axis=0)  # (3,)
     flat = extent < 1e-9 * max(1.0, float(extent.max()))
     sx, sz = np.hypot(a, c), np.hypot(b, d)
-    votes = []
+    # circular mean of the two yaw estimates, each weighted by its squared scene extent (s · extent)²:
+    # the angle read off a short axis is the noisier one (equal weights for equal extents)
+    votes, weights = [], []
     if not flat[0] and sx > _EPS:
         votes.append(np.arctan2(-c, a))
+        weights.append((sx * extent[0]) ** 2)
     if not flat[2] and sz > _EPS:
         votes.append(np.arctan2(b, d))
-    theta = float(np.arctan2(np.sin(votes).sum(), np.cos(votes).sum())) if votes else 0.0
+        weights.append((sz * extent[2]) ** 2)
+    w = np.asarray(weights)
+    theta = float(np.arctan2(w @ np.sin(votes), w @ np.cos(votes))) if votes else 0.0
     py, qy = pc[:, 1], qc[:, 1]
     sy = float(py @ qy / (py @ py)) if not flat[1] else 1.0
     scale = np.array([1.0 if flat[0] else sx, sy, 1.0 if flat[2] else sz])

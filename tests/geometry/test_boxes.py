@@ -65,14 +65,16 @@ def test_fit_recovers_pose_from_quantized_corners(yaw, size, center, seed):
     scales = np.asarray(size) / (hi - lo)
     truth = np.eye(4)
     truth[:3, :3] = rotation_y(yaw) * scales
-    truth[:3, 3] = center
+    mid = (lo + hi) / 2
+    truth[:3, 3] = center - truth[:3, :3] @ mid  # the scene box is centred at `center`: no clipping
     scene = transform_points(truth, local)
+    assert np.abs(scene).max() < 1
     n = 512
     noisy = dequantize(quantize(scene, n), n)  # what the pose tokens give back
     fit = fit_box_transform(local, noisy)
     step = bin_size(n)
     assert np.abs(transform_points(fit, local) - scene).max() <= step
-    assert np.abs(fit[:3, 3] - truth[:3, 3]).max() <= step
+    assert np.abs(transform_points(fit, mid[None]) - center).max() <= step / 2
     assert np.abs(np.linalg.norm(fit[:3, :3], axis=0) - scales).max() <= step / (hi - lo).min()
     d_yaw = np.angle(np.exp(1j * (np.arctan2(-fit[2, 0], fit[0, 0]) - yaw)))
     assert abs(d_yaw) <= 2 * step / min(size)
