@@ -151,7 +151,7 @@ def traverse(faces, verts, nbr, nbr_edge, order, coord0, tok_l, tok_r, tok_bom, 
     stack = np.empty(2 * num_faces + 1, np.int64)
     sp = 0
     submeshes = 0
-    max_steps = 6 * num_faces + 16
+    max_steps = min(6 * num_faces + 16, 1 << 14)  # bound the boundary walk on huge loops
     for oi in range(num_faces):
         if visited[order[oi]]:
             continue
