@@ -16,7 +16,7 @@ import numpy as np
 
 from pixarmesh.geometry.boxes import rotation_y
 
-__all__ = ["SceneTransform", "fit_scene_transform", "jitter_depth"]
+__all__ = ["SceneTransform", "fit_scene_transform", "transform_from_extent", "jitter_depth"]
 
 
 @dataclass(frozen=True)
@@ -58,10 +58,15 @@ def fit_scene_transform(points: np.ndarray, bound: float, yaw: float = 0.0, shif
     if p.ndim != 2 or p.shape[1] != 3 or len(p) == 0:
         raise ValueError(f"need observed points (N, 3) with N > 0, got shape {p.shape}")
     q = p @ rotation_y(yaw).T
-    lo, hi = q.min(axis=0), q.max(axis=0)
+    return transform_from_extent(q.min(axis=0), q.max(axis=0), bound, yaw, shift)
+
+
+def transform_from_extent(lo, hi, bound: float, yaw: float = 0.0, shift: np.ndarray | None = None) -> SceneTransform:
+    """The same fit from the AABB [lo, hi] of the points already turned by `yaw`."""
+    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
     centre = (lo + hi) / 2
     half = float((hi - lo).max()) / 2
-    if half <= 0:
+    if not half > 0:
         raise ValueError("observed points all coincide; cannot normalize the scene")
     scale = bound / half
     if shift is not None:
@@ -75,5 +80,6 @@ def jitter_depth(depth: np.ndarray, sigma: float, rng: np.random.Generator) -> n
     """(H, W) float32 depth plus N(0, sigma) metres on valid pixels (finite, > 0); stays positive."""
     d = np.array(depth, np.float32, copy=True)
     ok = np.isfinite(d) & (d > 0)
-    d[ok] = np.maximum(d[ok] + rng.normal(0.0, sigma, int(ok.sum())).astype(np.float32), 1e-3)
+    noise = rng.standard_normal(int(ok.sum()), dtype=np.float32) * np.float32(sigma)
+    d[ok] = np.maximum(d[ok] + noise, np.float32(1e-3))
     return d

@@ -1,6 +1,6 @@
 """Batches of per-object samples (the training / inference batch contract) and length bucketing.
 
-`collate_objects(samples, pad_id)` returns a dict of tensors: B objects drawn from I images;
+`collate_objects(samples, pad_id)` returns a dict of tensors (sample images are (H, W, 3) uint8): B objects drawn from I images;
 objects whose sample carries the same `image_key` (same image, seed, epoch and augmentation) share
 one entry of `images`, `scene_points`, `scene_uv` and `normalization`:
 
@@ -48,7 +48,7 @@ def collate_objects(samples: list[dict], pad_id: int) -> dict:
         tokens[i, : len(s["tokens"])] = s["tokens"]
         types[i, : len(s["types"])] = s["types"]
     batch = {
-        "images": torch.from_numpy(np.stack([s["image"] for s in firsts])),
+        "images": torch.from_numpy(np.stack([s["image"] for s in firsts])).permute(0, 3, 1, 2).float().div_(255.0),
         "image_index": torch.tensor(image_index, dtype=torch.int64),
         "object_points": torch.from_numpy(np.stack([s["object_points"] for s in samples]).astype(np.float32)),
         "object_uv": torch.from_numpy(np.stack([s["object_uv"] for s in samples]).astype(np.float32)),

@@ -10,7 +10,7 @@ gravity-aligned scene frame (Y up; `augment.SceneTransform`):
 - `corners` (8, 3): the canonical mesh's AABB corners mapped canonical -> local (record centre / scale)
   -> world (transforms[i]) -> gravity (wrd2cam_rect) -> normalized;
 - `tokens` / `types`: `<bos> pose <sep> mesh <eos>` (stage 1: `<bos> pose <sep>`), `num_faces`;
-- `image` (3, H, W) float32 RGB in [0, 1] and metadata (uid, inst_id, class_id, model_id, the scene transform).
+- `image` (H, W, 3) uint8 RGB (collate makes the float batch) and metadata (uid, inst_id, class_id, model_id, the scene transform).
 
 The scene normalization comes from the observed depth points only. Randomness: per image
 `default_rng([seed, epoch, row, 0])` (depth jitter, yaw, bound, shift, scene points, so objects of one
@@ -29,10 +29,10 @@ from pathlib import Path
 
 import numpy as np
 
-from pixarmesh.data.augment import SceneTransform, fit_scene_transform, jitter_depth
+from pixarmesh.data.augment import SceneTransform, jitter_depth, transform_from_extent
 from pixarmesh.data.front3d import DataError, ImageRecord, PackedReader, read_ply
 from pixarmesh.data.sampling import depth_normals, draw, erode3x3
-from pixarmesh.geometry.boxes import aabb_corners, transform_points
+from pixarmesh.geometry.boxes import aabb_corners, rotation_y, transform_points
 from pixarmesh.geometry.camera import gravity_from_camera, pixel_rays, uv_for_grid_sample
 from pixarmesh.tokenizers import tokenizer_from_config
 from pixarmesh.tokenizers.sequence import build_object_sequence
@@ -94,14 +94,23 @@ def match_pred_masks(masks: np.ndarray, gt_masks: dict[int, np.ndarray]) -> dict
 class _ImageState:
     record: ImageRecord
     transform: SceneTransform
-    index_map: np.ndarray  # (H, W) int64 index into `points`, -1 where the depth is invalid
-    points: np.ndarray  # (P, 3) float32 normalized points of all valid pixels
-    uv: np.ndarray  # (P, 2) float32
-    normals: np.ndarray | None  # (P, 3) float32
+    planes: np.ndarray  # (3, H, W) float32 every pixel's point in the yawed gravity frame, metres (NaN: invalid)
+    valid: np.ndarray  # (H, W) bool valid depth
+    normals: np.ndarray | None  # (H, W, 3) float32 unit normals in the normalized frame
     scene_points: np.ndarray  # (M, 3) float32
     scene_uv: np.ndarray  # (M, 2) float32
-    image: np.ndarray  # (3, H, W) float32
-    masks: dict[int, np.ndarray]  # inst_id -> (H, W) bool object mask (GT or matched prediction)
+    pred_masks: dict[int, np.ndarray] | None  # inst_id -> matched predicted mask (H, W) bool; None: GT masks
+
+    def points_at(self, flat: np.ndarray) -> np.ndarray:
+        """(N, 3) float32 normalized points of the pixels with flat ids `flat` (N,)."""
+        q = self.planes.reshape(3, -1)[:, flat].T  # (N, 3) metres
+        return ((q - self.transform.centre.astype(np.float32)) * np.float32(self.transform.scale)).astype(np.float32)
+
+    def object_mask(self, inst_id: int) -> np.ndarray:
+        """(H, W) bool mask of an object: GT panoptic, or its matched predicted mask."""
+        if self.pred_masks is None:
+            return self.record.object_mask(inst_id)
+        return self.pred_masks[inst_id]
 
 
 class ObjectDataset:
@@ -123,6 +132,7 @@ class ObjectDataset:
         self._meshes: dict[str, ProcessedMesh | None] = {}
         self._tokens: dict[str, np.ndarray] = {}
         self._images: OrderedDict = OrderedDict()
+        self._ray_cache: dict = {}
         self._cache_images = cache_images
         self.skipped: Counter = Counter()
         self.items: list[tuple[int, int]] = []  # (row, object position in the row)
@@ -201,6 +211,15 @@ class ObjectDataset:
         self._images.clear()
 
     # --- per image --------------------------------------------------------------------------------
+    def _rays(self, K: np.ndarray, h: int, w: int) -> np.ndarray:
+        """(3, H, W) float32 camera rays K^-1 [c, r, 1] of every pixel, as planes (cached per K and size)."""
+        key = (K.tobytes(), h, w)
+        if key not in self._ray_cache:
+            rows, cols = np.divmod(np.arange(h * w), w)
+            rays = pixel_rays(K, rows, cols).astype(np.float32)  # (H*W, 3)
+            self._ray_cache = {key: np.ascontiguousarray(rays.T).reshape(3, h, w)}
+        return self._ray_cache[key]
+
     def _image_state(self, row: int) -> _ImageState:
         key = (row, self.epoch)
         if key in self._images:
@@ -208,38 +227,45 @@ class ObjectDataset:
             return self._images[key]
         rng = np.random.default_rng([self.seed, self.epoch, row, 0])
         rec = self.reader.record(self.split, row)
-        depth = self._depth(rec)
+        depth = np.array(self._depth(rec), np.float32)
         if self.augment and self.data.depth_jitter > 0:
             depth = jitter_depth(depth, self.data.depth_jitter, rng)
-        masks = self._row_masks(rec)
         h, w = depth.shape
         valid = np.isfinite(depth) & (depth > 0)
-        rows, cols = np.nonzero(valid)
-        if len(rows) == 0:
+        depth[~valid] = np.nan
+        flat = np.flatnonzero(valid)  # (P,) valid pixel ids
+        if len(flat) == 0:
             raise DataError(f"{self.reader.packed_path} [{self.split}] {rec.uid}: no valid depth pixels")
-        g = gravity_from_camera(rec.wrd2cam_rect, rec.rect_inv)  # (4, 4) OpenCV camera -> gravity
-        p_cv = pixel_rays(rec.K, rows, cols) * depth[rows, cols, None]  # (P, 3)
-        grav = p_cv @ g[:3, :3].T + g[:3, 3]  # (P, 3)
         if self.augment:
-            yaw = np.deg2rad(rng.uniform(-self.data.yaw_degrees, self.data.yaw_degrees))
+            yaw = float(np.deg2rad(rng.uniform(-self.data.yaw_degrees, self.data.yaw_degrees)))
             bound = rng.uniform(*self.data.train_bound)
             shift = rng.uniform(-self.data.shift, self.data.shift, 3)
         else:
             yaw, bound, shift = 0.0, self.data.test_bound, None
-        st = fit_scene_transform(grav, bound, yaw, shift)
-        points = st.points(grav).astype(np.float32)
-        uv = uv_for_grid_sample(np.stack([rows, cols], 1), h, w)
+        g = gravity_from_camera(rec.wrd2cam_rect, rec.rect_inv)  # (4, 4) OpenCV camera -> gravity
+        r = rotation_y(yaw)
+        a = (r @ g[:3, :3]).astype(np.float32)  # camera -> yawed gravity
+        b = (r @ g[:3, 3]).astype(np.float32)
+        rays = self._rays(rec.K, h, w)  # (3, H, W)
+        # per output axis: q_i = d * (a_i . ray) + b_i on (H, W) planes (contiguous, no (N, 3) temporaries)
+        planes = np.empty((3, h, w), np.float32)
+        for i in range(3):
+            np.multiply(a[i, 0] * rays[0] + a[i, 1] * rays[1] + a[i, 2] * rays[2], depth, out=planes[i])
+            planes[i] += b[i]
+        lo = np.array([np.fmin.reduce(planes[i], axis=None) for i in range(3)])  # NaN (invalid) ignored
+        hi = np.array([np.fmax.reduce(planes[i], axis=None) for i in range(3)])
+        st = transform_from_extent(lo, hi, bound, yaw, shift)
         normals = None
         if self.data.point_normals:
-            pmap = np.full((h, w, 3), np.nan)
-            pmap[rows, cols] = p_cv
-            n_cv = depth_normals(pmap)[rows, cols]  # (P, 3) camera frame
-            normals = st.normals(n_cv @ g[:3, :3].T).astype(np.float32)
-        index_map = np.full((h, w), -1, np.int64)
-        index_map[rows, cols] = np.arange(len(rows))
-        pick = draw(len(rows), self.data.scene_points, rng)
-        image = np.ascontiguousarray(rec.image.transpose(2, 0, 1), dtype=np.float32) / 255.0
-        state = _ImageState(rec, st, index_map, points, uv, normals, points[pick], uv[pick], image, masks)
+            p_cv = (rays * depth).transpose(1, 2, 0)  # (H, W, 3) camera frame
+            normals = (depth_normals(p_cv).reshape(-1, 3) @ a.T).astype(np.float32).reshape(h, w, 3)
+        pick = flat[draw(len(flat), self.data.scene_points, rng)]
+        pix = np.stack(np.divmod(pick, w), axis=1)  # (M, 2) (row, col)
+        pred = None
+        if self.data.masks == "pred":
+            pred = self._row_masks(rec)
+        state = _ImageState(rec, st, planes, valid, normals, None, uv_for_grid_sample(pix, h, w), pred)
+        state.scene_points = state.points_at(pick)
         self._images[key] = state
         while len(self._images) > self._cache_images:
             self._images.popitem(last=False)
@@ -268,9 +294,10 @@ class ObjectDataset:
         rec = state.record
         ob = rec.objects[k]
         rng = np.random.default_rng([self.seed, self.epoch, index, 1])
-        sel = state.index_map[erode3x3(state.masks[ob.inst_id])]
-        sel = sel[sel >= 0]
-        pick = sel[draw(len(sel), self.data.object_points, rng)]
+        flat = np.flatnonzero(erode3x3(state.object_mask(ob.inst_id)) & state.valid)
+        pick = flat[draw(len(flat), self.data.object_points, rng)]
+        h, w = state.valid.shape
+        uv = uv_for_grid_sample(np.stack(np.divmod(pick, w), axis=1), h, w)
         corners = self.corners(state, k)
         mesh = self._mesh(ob.model_id)
         if self.stage == 1:
@@ -283,13 +310,13 @@ class ObjectDataset:
         sample = {
             "uid": rec.uid, "inst_id": ob.inst_id, "class_id": rec.object_class(ob.inst_id), "model_id": ob.model_id,
             "image_key": f"{rec.uid}|{self.seed}|{self.epoch}|{int(self.augment)}",
-            "image": state.image,
-            "object_points": state.points[pick], "object_uv": state.uv[pick],
+            "image": rec.image,
+            "object_points": state.points_at(pick), "object_uv": uv,
             "scene_points": state.scene_points, "scene_uv": state.scene_uv,
             "corners": corners.astype(np.float32), "tokens": tokens, "types": types, "num_faces": num_faces,
             "normalization": {"centre": st.centre.copy(), "scale": st.scale, "yaw": st.yaw},
         }
         if state.normals is not None:
-            sample["object_normals"] = state.normals[pick]
+            sample["object_normals"] = state.normals.reshape(-1, 3)[pick]
         return sample
 

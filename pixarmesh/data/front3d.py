@@ -21,7 +21,13 @@ from pathlib import Path
 
 import numpy as np
 
-from pixarmesh.data.schema import (ANNOTATIONS_FILE, MASKS_FILE, decode_depth, decode_panoptic, decode_pred_depth)
+from pixarmesh.data.schema import (
+    ANNOTATIONS_FILE,
+    MASKS_FILE,
+    decode_depth,
+    decode_panoptic,
+    decode_pred_depth,
+)
 
 __all__ = ["PackedReader", "ImageRecord", "ObjectRecord", "DataError", "PredMasks", "read_ply"]
 
@@ -98,6 +104,23 @@ def read_ply(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     return v, f
 
 
+def _decode_image_cell(cell, where: str) -> np.ndarray:
+    """An `Image` feature cell ({"bytes", "path"}) as an array: (H, W, 3) RGB or (H, W) grey."""
+    import cv2
+
+    if isinstance(cell, dict) and cell.get("bytes"):
+        a = cv2.imdecode(np.frombuffer(cell["bytes"], np.uint8), cv2.IMREAD_UNCHANGED)
+    elif isinstance(cell, dict) and cell.get("path"):
+        a = cv2.imread(cell["path"], cv2.IMREAD_UNCHANGED)
+    else:
+        raise DataError(f"{where}: empty image cell")
+    if a is None:
+        raise DataError(f"{where}: cannot decode the image")
+    if a.ndim == 3:  # OpenCV gives BGR(A)
+        a = cv2.cvtColor(a, cv2.COLOR_BGRA2RGB if a.shape[2] == 4 else cv2.COLOR_BGR2RGB) if a.shape[2] >= 3 else a[..., 0]
+    return a
+
+
 class PackedReader:
     """The packed dataset under `root` (a dataset root holding `packed/`, or the packed folder itself)."""
 
@@ -168,15 +191,14 @@ class PackedReader:
         ds = self.split(split)
         if not 0 <= index < len(ds):
             raise IndexError(f"row {index} out of range for split {split!r} ({len(ds)} rows)")
-        cols = [c for c in ds.column_names if c != "objects"]
-        row = ds.select_columns(cols)[index]  # python format: images as PIL, matrices as float64 lists
         where = f"{self.packed_path} [{split}] row {index}"
+        row = self._row(ds, index, where)
         try:
-            image = np.asarray(row["image"])
+            image = row["image"]
             if image.ndim == 2:
                 image = np.repeat(image[..., None], 3, axis=2)
-            image = image[..., :3].astype(np.uint8)
-            depth_raw = np.asarray(row["depth"])
+            image = np.ascontiguousarray(image[..., :3], dtype=np.uint8)
+            depth_raw = row["depth"]
             depth_raw = depth_raw[..., 0] if depth_raw.ndim == 3 else depth_raw
             depth = decode_depth(depth_raw)
             classes, instances = decode_panoptic(row["panoptic_mask"])
@@ -199,6 +221,24 @@ class PackedReader:
             K=_array(row["K"], (3, 3), "K", where), wrd2cam_rect=_array(row["wrd2cam_rect"], (4, 4), "wrd2cam_rect", where),
             rect_inv=_array(row["rect_inv"], (3, 3), "rect_inv", where), classes=classes, instances=instances,
             objects=objects)
+
+    @staticmethod
+    def _row(ds, index: int, where: str) -> dict:
+        """The row without `objects`: images as arrays (RGB / grey), matrices as nested lists.
+
+        Reads the Arrow table directly and decodes PNG bytes with OpenCV (several times faster than
+        the `datasets` formatter); a dataset with an indices mapping goes through `datasets`.
+        """
+        names = ("uid", "scene_id", "K", "wrd2cam_rect", "rect_inv")
+        if getattr(ds, "_indices", None) is not None:
+            row = ds.select_columns([c for c in ds.column_names if c != "objects"])[index]
+            return {**{k: row[k] for k in names},
+                    **{k: np.asarray(row[k]) for k in ("image", "depth", "panoptic_mask")}}
+        table = ds.data.table.slice(index, 1)
+        out = {k: table.column(k)[0].as_py() for k in names}
+        for k in ("image", "depth", "panoptic_mask"):
+            out[k] = _decode_image_cell(table.column(k)[0].as_py(), f"{where} column {k!r}")
+        return out
 
     def index_of(self, split: str, uid: str) -> int:
         uids = self.object_table(split)["uid"]

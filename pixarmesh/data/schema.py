@@ -58,6 +58,9 @@ def encode_depth(depth_m: np.ndarray) -> np.ndarray:
     return v
 
 
+_DEPTH_LUT = np.where(np.arange(256) == 255, np.nan, (1.0 - np.arange(256) / 255.0) * DEPTH_MAX).astype(np.float32)
+
+
 def decode_depth(v: np.ndarray) -> np.ndarray:
     """(H, W) float32 metres from the packed uint8 depth; invalid (255) -> NaN."""
     v = np.asarray(v)
@@ -65,9 +68,7 @@ def decode_depth(v: np.ndarray) -> np.ndarray:
         v = v[..., 0]
     if v.dtype != np.uint8:
         raise ValueError(f"packed depth must be uint8, got {v.dtype}")
-    d = (1.0 - v.astype(np.float32) / 255.0) * DEPTH_MAX
-    d[v == 255] = np.nan
-    return d
+    return _DEPTH_LUT[v]
 
 
 def panoptic_id(class_id, inst_id) -> np.ndarray:
@@ -83,13 +84,13 @@ def encode_panoptic(ids: np.ndarray) -> np.ndarray:
 
 
 def decode_panoptic(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(class (H, W) int64, instance (H, W) int64) from the RGB panoptic mask."""
+    """(class (H, W) int32, instance (H, W) int32) from the RGB panoptic mask."""
     rgb = np.asarray(rgb)
     if rgb.ndim != 3 or rgb.shape[2] < 3:
         raise ValueError(f"panoptic mask must be (H, W, 3) RGB, got shape {rgb.shape}")
-    rgb = rgb[..., :3].astype(np.int64)
-    ids = (rgb[..., 0] << 16) | (rgb[..., 1] << 8) | rgb[..., 2]
-    return ids // 1000, ids % 1000
+    ids = (rgb[..., 0].astype(np.int32) << 16) | (rgb[..., 1].astype(np.int32) << 8) | rgb[..., 2]
+    classes = ids // 1000
+    return classes, ids - classes * 1000
 
 
 def encode_pred_depth(depth_m: np.ndarray) -> np.ndarray:

@@ -111,8 +111,10 @@ def test_test_time_scene_fits_the_bound_exactly(processed_toy_world):
     s = ds[0]
     st = ds._image_state(ds.items[0][0])
     assert s["normalization"]["yaw"] == 0.0
-    assert np.abs(st.points).max() == pytest.approx(0.95, abs=1e-6)  # all observed points span [-b, b] on one axis
-    ext = st.points.max(0) + st.points.min(0)
+    pts = st.points_at(np.flatnonzero(st.valid))  # (P, 3) every observed point
+    assert np.isnan(st.planes[:, ~st.valid]).all()
+    assert np.abs(pts).max() == pytest.approx(0.95, abs=1e-6)  # all observed points span [-b, b] on one axis
+    ext = pts.max(0) + pts.min(0)
     np.testing.assert_allclose(ext, 0, atol=1e-5)  # centred on the observations' AABB
 
 
@@ -120,12 +122,12 @@ def test_object_uv_points_back_to_the_object_mask(processed_toy_world):
     ds = ObjectDataset(_cfg(processed_toy_world), "train")
     s = ds[0]
     st = ds._image_state(ds.items[0][0])
-    h, w = st.index_map.shape
+    h, w = st.valid.shape
     hp, wp = padded_size(h, w)
     cols = np.rint((s["object_uv"][:, 0] + 1) / 2 * wp - 0.5).astype(int)
     rows = np.rint((s["object_uv"][:, 1] + 1) / 2 * hp - 0.5).astype(int)
-    assert st.masks[s["inst_id"]][rows, cols].all()
-    assert (st.index_map[rows, cols] >= 0).all()
+    assert st.object_mask(s["inst_id"])[rows, cols].all() and st.valid[rows, cols].all()
+    np.testing.assert_array_equal(st.points_at(rows * w + cols), s["object_points"])
 
 
 def test_depth_jitter_is_real():
@@ -205,7 +207,7 @@ def test_collate_shares_images_and_pads(processed_toy_world):
     assert batch["images"].shape[0] == len(set(uids)) == batch["scene_points"].shape[0] == len(batch["normalization"])
     for i, s in enumerate(samples):
         j = int(batch["image_index"][i])
-        np.testing.assert_array_equal(batch["images"][j].numpy(), s["image"])
+        np.testing.assert_allclose(batch["images"][j].numpy(), s["image"].transpose(2, 0, 1) / 255.0, atol=1e-7)
         n = len(s["tokens"])
         np.testing.assert_array_equal(batch["tokens"][i, :n].numpy(), s["tokens"])
         assert (batch["tokens"][i, n:] == ds.tok.pad_id).all()

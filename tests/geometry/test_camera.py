@@ -6,8 +6,15 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pixarmesh.geometry.camera import (backproject, camera_from_pose, camera_to_gravity, object_to_gravity,
-                                       padded_size, project_to_pixels, uv_for_grid_sample)
+from pixarmesh.geometry.camera import (
+    backproject,
+    camera_from_pose,
+    camera_to_gravity,
+    object_to_gravity,
+    padded_size,
+    project_to_pixels,
+    uv_for_grid_sample,
+)
 
 angles = st.floats(-np.pi, np.pi)
 pitches = st.floats(-0.6, 0.6)
