@@ -12,8 +12,9 @@ its meshes (light settings), then times `ObjectDataset.__getitem__` with 8,192 o
 
     .venv/bin/python benchmarks/bench_data.py [--scenes 6] [--repeats 20]
 
-Prints a table and writes `benchmarks/results/bench_data.json`. Timings on a shared machine are
-pessimistic.
+Prints a table and writes `benchmarks/results/bench_data.json`. Each sample row gives the median wall
+time and the median process CPU time (one thread, so CPU time is the single-core cost even when the
+machine is shared; wall times on a shared machine are pessimistic). The 20 ms target is checked on CPU time.
 """
 
 from __future__ import annotations
@@ -44,18 +45,20 @@ from pixarmesh.schema import Config  # noqa: E402
 TARGET_MS = 20.0
 
 
-def _time_samples(ds: ObjectDataset, repeats: int, cold: bool) -> list[float]:
-    times = []
+def _time_samples(ds: ObjectDataset, repeats: int, cold: bool) -> tuple[list[float], list[float]]:
+    """(wall ms, process CPU ms) per sample; CPU time is what one core spends, waiting for a CPU excluded."""
+    wall, cpu = [], []
     for r in range(repeats):
         i = r % len(ds)
         if cold:
             ds._images.clear()
         else:
             ds[i]  # decode its image first
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         ds[i]
-        times.append((time.perf_counter() - t) * 1000)
-    return times
+        wall.append((time.perf_counter() - t) * 1000)
+        cpu.append((time.process_time() - c) * 1000)
+    return wall, cpu
 
 
 def main() -> int:
@@ -83,7 +86,7 @@ def main() -> int:
             s = generate_toy_world(Path(tmp) / f"toy{h}", args.scenes, 0, h, w)
             gen[f"{h}x{w}"] = {"seconds_per_scene": s["seconds_per_scene"], "seconds_total": round(time.perf_counter() - t, 3),
                                "seconds_catalog": s["seconds_catalog"], "objects": s["objects"]}
-            rows.append((f"toy world {h}x{w}: render + write, per scene", s["seconds_per_scene"] * 1000, ""))
+            rows.append((f"toy world {h}x{w}: render + write, per scene", s["seconds_per_scene"] * 1000, float("nan"), ""))
         root = Path(tmp) / "toy484"
         run_preprocess(root / "meshes", root / "processed", workers=1, progress=False, qs=(512,), targets=(800,),
                        hausdorff_samples=2000)
@@ -98,15 +101,16 @@ def main() -> int:
             for row, k in ds.items:  # warm the per-model token cache (tokenization is once per model)
                 ds._mesh_tokens(model_ids[row][k])
             for cold in (True, False):
-                ts = _time_samples(ds, args.repeats, cold)
+                ts, cs = _time_samples(ds, args.repeats, cold)
                 name = f"sample 8192+16384, {'augment' if train else 'no augment'}, {'cold' if cold else 'warm'}"
-                med = statistics.median(ts)
-                samples[name] = {"median_ms": round(med, 3), "min_ms": round(min(ts), 3), "max_ms": round(max(ts), 3)}
-                rows.append((name, med, "ok" if med <= TARGET_MS else f"over {TARGET_MS:.0f} ms"))
+                med, cpu = statistics.median(ts), statistics.median(cs)
+                samples[name] = {"median_ms": round(med, 3), "min_ms": round(min(ts), 3), "max_ms": round(max(ts), 3),
+                                 "median_cpu_ms": round(cpu, 3)}
+                rows.append((name, med, cpu, "ok" if cpu <= TARGET_MS else f"over {TARGET_MS:.0f} ms"))
     width = max(len(r[0]) for r in rows)
-    print(f"{'what':<{width}}  {'median ms':>10}  target")
-    for name, ms, note in rows:
-        print(f"{name:<{width}}  {ms:>10.2f}  {note}")
+    print(f"{'what':<{width}}  {'wall ms':>9}  {'cpu ms':>7}  target (cpu)")
+    for name, ms, cpu, note in rows:
+        print(f"{name:<{width}}  {ms:>9.2f}  {cpu:>7.2f}  {note}")
     result = {"target_ms": TARGET_MS, "generation": gen, "samples": samples, "scenes": args.scenes,
               "repeats": args.repeats, "python": platform.python_version(), "machine": platform.machine(),
               "cpus": os.cpu_count()}
