@@ -1,5 +1,10 @@
 """One mesh through the whole preprocessing: canonical frame, candidates, Hausdorff, selection, tokens.
 
+Order of the steps: planar decimation of the original (exact: the surface does not change), then per
+q: merge vertices closer than 1/q, planar decimation again (what the merge made flat), quadric
+collapse. Merging after the exact planar pass rather than before it keeps the paper's steps and saves
+three of the four expensive planar passes; the merge then acts on the vertices that carry geometry.
+
 Candidates (documented choice): for each q, the merged + planar-decimated mesh is collapsed to every
 target it exceeds; for the smallest target it already meets, the planar result itself is the
 candidate (no collapse: a 12-face box is not a candidate for 800 *and* 2000 *and* 4000, and is never
@@ -29,9 +34,13 @@ def candidates_for(
     """Every (candidate, vertices (V', 3), faces (F', 3)) of a canonical-frame mesh."""
     targets = sorted(targets)
     lo, hi = vertices.min(axis=0), vertices.max(axis=0)  # the original's AABB
+    # planar decimation changes no geometry, so it runs once on the original (the expensive pass);
+    # after each merge a second pass removes only what the merge made flat. The planar mesh is also
+    # the Hausdorff reference: the same surface with fewer faces to sample and query.
+    flat_v, flat_f = planar_decimate(vertices, faces)
     out = []
     for q in qs:
-        mv, mf = merge_close_vertices(vertices, faces, 1.0 / q)
+        mv, mf = merge_close_vertices(flat_v, flat_f, 1.0 / q)
         if len(mf) == 0:
             continue
         pv, pf = planar_decimate(mv, mf)
@@ -46,7 +55,7 @@ def candidates_for(
                 # optimal placement may push a vertex a little outside the original's AABB: clamp it
                 # back (projection onto the box never moves a point away from the surface inside it)
                 cv = np.clip(cv, lo, hi)
-            h = hausdorff_distance(cv, cf, vertices, faces, hausdorff_samples)
+            h = hausdorff_distance(cv, cf, flat_v, flat_f, hausdorff_samples)
             out.append((Candidate(q, t, len(cf), len(cv), h), cv, cf))
             if len(pf) <= t:
                 break  # larger targets would give the same mesh

@@ -59,29 +59,31 @@ class _Decimator:
         self.v = [tuple(p) for p in vertices.tolist()]  # V x (x, y, z), never moved
         self.f = faces.tolist()  # F x [a, b, c]; rows of dead faces are stale
         self.alive = [True] * len(self.f)
-        self.n = [tuple(n) for n in _face_normals(vertices, faces).tolist()]  # F x unit normal
+        normals = _face_normals(vertices, faces)  # (F, 3)
+        offsets = np.einsum("ij,ij->i", normals, vertices[faces[:, 0]])  # (F,) plane: n . p = d
+        self.n = [tuple(n) if any(n) else None for n in normals.tolist()]  # F x unit normal (None: degenerate)
+        self.d = offsets.tolist()
         self.dist_tol = dist_tol
         self.min_area2 = 2.0 * min_area  # twice the area, the cross-product length
-        self.vf: list[set[int]] = [set() for _ in range(len(self.v))]
-        for fi, tri in enumerate(self.f):
-            for w in tri:
-                self.vf[w].add(fi)
+        self.vf: list[set[int]] = [set() for _ in range(len(self.v))]  # faces at each vertex
+        self.vv: list[set[int]] = [set() for _ in range(len(self.v))]  # neighbours of each vertex
+        for fi, (a, b, c) in enumerate(self.f):
+            for x, y, z in ((a, b, c), (b, c, a), (c, a, b)):
+                self.vf[x].add(fi)
+                self.vv[x].add(y)
+                self.vv[x].add(z)
 
     # --- geometry tests ---------------------------------------------------------------------------
-    def _coplanar(self, f1: int, f2: int) -> bool:
-        """Faces sharing an edge lie in one plane, same side up."""
+    def _coplanar(self, f1: int, f2: int, u: int, w: int) -> bool:
+        """Faces f1, f2 on edge (u, w) lie in one plane, same side up: each face's apex (the corner off
+        the shared edge) is within `dist_tol` of the other face's plane."""
         n1, n2 = self.n[f1], self.n[f2]
-        if _dot(n1, n2) <= 0 or _dot(n1, n1) == 0 or _dot(n2, n2) == 0:
+        if n1 is None or n2 is None or _dot(n1, n2) <= 0:
             return False
-        v, tol = self.v, self.dist_tol
-        o1, o2 = v[self.f[f1][0]], v[self.f[f2][0]]
-        for w in self.f[f2]:
-            if abs(_dot(_sub(v[w], o1), n1)) > tol:
-                return False
-        for w in self.f[f1]:
-            if abs(_dot(_sub(v[w], o2), n2)) > tol:
-                return False
-        return True
+        a1 = next(x for x in self.f[f1] if x != u and x != w)
+        a2 = next(x for x in self.f[f2] if x != u and x != w)
+        tol = self.dist_tol
+        return abs(_dot(self.v[a2], n1) - self.d[f1]) <= tol and abs(_dot(self.v[a1], n2) - self.d[f2]) <= tol
 
     def _on_segment(self, u: int, a: int, b: int) -> bool:
         pu, pa, pb = self.v[u], self.v[a], self.v[b]
@@ -129,22 +131,22 @@ class _Decimator:
 
     def _targets(self, u: int, nb: dict[int, list[int]]) -> list[int]:
         """Neighbours `u` may collapse into without changing the surface (nearest first)."""
-        features = [w for w, fl in nb.items() if len(fl) == 1 or not self._coplanar(fl[0], fl[1])]
+        features = [w for w, fl in nb.items() if len(fl) == 1 or not self._coplanar(fl[0], fl[1], u, w)]
         if not features:
             targets = list(nb)
         elif len(features) == 2 and self._on_segment(u, features[0], features[1]):
             targets = features
         else:
             return []
+        # low-degree targets first (no hub vertex with a huge fan forms), then the nearest
         pu = self.v[u]
-        return sorted(targets, key=lambda w: _dot(_sub(self.v[w], pu), _sub(self.v[w], pu)))
+        return sorted(targets, key=lambda w: (len(self.vf[w]), _dot(_sub(self.v[w], pu), _sub(self.v[w], pu))))
 
     def _try_collapse(self, u: int, w: int, nb: dict[int, list[int]]) -> bool:
         shared = set(nb[w])  # faces on edge (u, w): they vanish
         apexes = {x for fi in shared for x in self.f[fi]} - {u, w}
-        w_nbrs = {x for fi in self.vf[w] for x in self.f[fi]} - {w}
-        if (nb.keys() & w_nbrs) != apexes:
-            return False  # link condition
+        if (self.vv[u] & self.vv[w]) != apexes:
+            return False  # link condition: the common neighbours of u and w are the apexes
         v = self.v
         new_rows = []
         for fi in self.vf[u]:
@@ -153,7 +155,7 @@ class _Decimator:
             row = [w if x == u else x for x in self.f[fi]]
             p0 = v[row[0]]
             cross = _cross(_sub(v[row[1]], p0), _sub(v[row[2]], p0))
-            if _dot(cross, self.n[fi]) <= self.min_area2:
+            if self.n[fi] is None or _dot(cross, self.n[fi]) <= self.min_area2:
                 return False  # would flip or degenerate
             new_rows.append((fi, row, cross))
         for fi in shared:
@@ -162,9 +164,16 @@ class _Decimator:
                 self.vf[x].discard(fi)
         for fi, row, cross in new_rows:
             self.f[fi] = row
-            self.n[fi] = _unit(cross)
+            self.n[fi] = n = _unit(cross)
+            self.d[fi] = _dot(n, v[row[0]])
             self.vf[w].add(fi)
         self.vf[u].clear()
+        for x in self.vv[u]:
+            self.vv[x].discard(u)
+            if x != w:
+                self.vv[x].add(w)
+                self.vv[w].add(x)
+        self.vv[u].clear()
         return True
 
     def run(self, candidates: np.ndarray) -> None:
