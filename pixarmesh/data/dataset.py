@@ -18,6 +18,10 @@ image share one scene) and per sample `default_rng([seed, epoch, index, 1])` (ob
 run sees the same samples. Objects that cannot make a sample (too few valid points, no processed
 mesh, a sequence longer than model.max_seq_len, no matching predicted mask) are dropped when the index
 is built and counted in `skipped`.
+
+With `targets=False` (inference) there is one sample per predicted mask (data.masks = "pred", no GT
+matching: `inst_id` -1, plus `pred_index` and `score`) or per GT object; no processed meshes are
+needed, `tokens` is just `<bos>` and `corners` are NaN.
 """
 
 from __future__ import annotations
@@ -35,7 +39,7 @@ from pixarmesh.data.sampling import depth_normals, draw, erode3x3
 from pixarmesh.geometry.boxes import aabb_corners, rotation_y, transform_points
 from pixarmesh.geometry.camera import gravity_from_camera, pixel_rays, uv_for_grid_sample
 from pixarmesh.tokenizers import tokenizer_from_config
-from pixarmesh.tokenizers.sequence import build_object_sequence
+from pixarmesh.tokenizers.sequence import TokenType, build_object_sequence
 
 __all__ = ["ObjectDataset", "ProcessedMesh", "load_processed", "match_pred_masks"]
 
@@ -99,7 +103,7 @@ class _ImageState:
     normals: np.ndarray | None  # (H, W, 3) float32 unit normals in the normalized frame
     scene_points: np.ndarray  # (M, 3) float32
     scene_uv: np.ndarray  # (M, 2) float32
-    pred_masks: dict[int, np.ndarray] | None  # inst_id -> matched predicted mask (H, W) bool; None: GT masks
+    pred_masks: dict[int, np.ndarray] | None  # key -> mask (H, W) bool (matched / inference masks); None: GT masks
 
     def points_at(self, flat: np.ndarray) -> np.ndarray:
         """(N, 3) float32 normalized points of the pixels with flat ids `flat` (N,)."""
@@ -117,8 +121,10 @@ class ObjectDataset:
     """Map-style dataset of per-object samples of one split (see the module docstring)."""
 
     def __init__(self, cfg, split: str, train: bool | None = None, stage: int | None = None,
-                 seed: int | None = None, tokenizer=None, reader: PackedReader | None = None, cache_images: int = 4):
+                 seed: int | None = None, tokenizer=None, reader: PackedReader | None = None, cache_images: int = 4,
+                 targets: bool = True):
         self.cfg = cfg
+        self.targets = targets
         self.data = cfg.data
         self.split = split
         self.train = (split == self.data.train_split) if train is None else train
@@ -135,9 +141,8 @@ class ObjectDataset:
         self._ray_cache: dict = {}
         self._cache_images = cache_images
         self.skipped: Counter = Counter()
-        self.items: list[tuple[int, int]] = []  # (row, object position in the row)
-        self._class: list[int] = []
-        self._build_index()
+        self.items: list[tuple[int, int]] = []  # (row, object position in the row | predicted mask index)
+        self._build_index() if targets else self._build_inference_index()
 
     # --- index ------------------------------------------------------------------------------------
     def _mesh(self, model_id: str) -> ProcessedMesh | None:
@@ -185,6 +190,32 @@ class ObjectDataset:
                 self.items.append((row, k))
                 lengths.append(n)
         self._lengths = np.asarray(lengths, np.int64)
+
+    def _build_inference_index(self) -> None:
+        """Without targets: one sample per predicted mask (data.masks = "pred") or per GT object, no meshes needed."""
+        table = self.reader.object_table(self.split)
+        for row in range(len(table["uid"])):
+            try:
+                rec = self.reader.record(self.split, row)
+                depth = self._depth(rec)
+                masks = self._inference_masks(rec)
+            except DataError:
+                self.skipped["bad image"] += 1
+                continue
+            valid = np.isfinite(depth) & (depth > 0)
+            for k, m in masks.items():
+                if int((erode3x3(m) & valid).sum()) < self.data.min_object_points:
+                    self.skipped["too few valid points"] += 1
+                    continue
+                self.items.append((row, k))
+        self._lengths = np.ones(len(self.items), np.int64)  # just <bos>
+
+    def _inference_masks(self, rec: ImageRecord) -> dict[int, np.ndarray]:
+        """Object key -> mask without GT matching: predicted mask index, or GT object position."""
+        if self.data.masks == "pred":
+            pm = self.reader.pred_masks(rec.uid)
+            return {int(o["index"]): pm.masks[int(o["index"])] for o in pm.objects}
+        return {k: rec.object_mask(o.inst_id) for k, o in enumerate(rec.objects)}
 
     def _row_masks(self, rec: ImageRecord) -> dict[int, np.ndarray]:
         """inst_id -> object mask (H, W) bool of an image: GT, or the matched predicted masks."""
@@ -262,7 +293,9 @@ class ObjectDataset:
         pick = flat[draw(len(flat), self.data.scene_points, rng)]
         pix = np.stack(np.divmod(pick, w), axis=1)  # (M, 2) (row, col)
         pred = None
-        if self.data.masks == "pred":
+        if not self.targets:
+            pred = self._inference_masks(rec)
+        elif self.data.masks == "pred":
             pred = self._row_masks(rec)
         state = _ImageState(rec, st, planes, valid, normals, None, uv_for_grid_sample(pix, h, w), pred)
         state.scene_points = state.points_at(pick)
@@ -286,36 +319,54 @@ class ObjectDataset:
         grav = transform_points(rec.wrd2cam_rect @ ob.transform, local)
         return state.transform.points(grav)
 
+    def _targets(self, state: _ImageState, k: int) -> dict:
+        rec = state.record
+        ob = rec.objects[k]
+        corners = self.corners(state, k)
+        if self.stage == 1:
+            tokens, types = build_object_sequence(self.tok, corners)
+            num_faces = 0
+        else:
+            tokens, types = build_object_sequence(self.tok, corners, self._mesh_tokens(ob.model_id))
+            num_faces = len(self._mesh(ob.model_id).faces)
+        return {"inst_id": ob.inst_id, "class_id": rec.object_class(ob.inst_id), "model_id": ob.model_id,
+                "corners": corners.astype(np.float32), "tokens": tokens, "types": types, "num_faces": num_faces}
+
+    def _no_targets(self, rec: ImageRecord, k: int) -> dict:
+        """Inference: the prompt is just <bos>; corners are unknown (NaN). k is a predicted mask or GT object."""
+        out = {"corners": np.full((8, 3), np.nan, np.float32), "num_faces": 0,
+               "tokens": np.array([self.tok.bos_id], np.int64), "types": np.array([TokenType.BOS], np.int8)}
+        if self.data.masks == "pred":
+            ann = next(o for o in self.reader.pred_masks(rec.uid).objects if int(o["index"]) == k)
+            return {**out, "inst_id": -1, "class_id": int(ann.get("class_id", 0)), "model_id": "",
+                    "pred_index": k, "score": float(ann.get("score", 1.0))}
+        ob = rec.objects[k]
+        return {**out, "inst_id": ob.inst_id, "class_id": rec.object_class(ob.inst_id), "model_id": ob.model_id}
+
     def __getitem__(self, index: int) -> dict:
         if not 0 <= index < len(self.items):
             raise IndexError(f"sample {index} out of range ({len(self.items)} samples)")
         row, k = self.items[index]
         state = self._image_state(row)
         rec = state.record
-        ob = rec.objects[k]
         rng = np.random.default_rng([self.seed, self.epoch, index, 1])
-        flat = np.flatnonzero(erode3x3(state.object_mask(ob.inst_id)) & state.valid)
+        mask_key = rec.objects[k].inst_id if self.targets else k
+        flat = np.flatnonzero(erode3x3(state.object_mask(mask_key)) & state.valid)
         pick = flat[draw(len(flat), self.data.object_points, rng)]
         h, w = state.valid.shape
         uv = uv_for_grid_sample(np.stack(np.divmod(pick, w), axis=1), h, w)
-        corners = self.corners(state, k)
-        mesh = self._mesh(ob.model_id)
-        if self.stage == 1:
-            tokens, types = build_object_sequence(self.tok, corners)
-            num_faces = 0
-        else:
-            tokens, types = build_object_sequence(self.tok, corners, self._mesh_tokens(ob.model_id))
-            num_faces = len(mesh.faces)
         st = state.transform
         sample = {
-            "uid": rec.uid, "inst_id": ob.inst_id, "class_id": rec.object_class(ob.inst_id), "model_id": ob.model_id,
-            "image_key": f"{rec.uid}|{self.seed}|{self.epoch}|{int(self.augment)}",
+            "uid": rec.uid, "image_key": f"{rec.uid}|{self.seed}|{self.epoch}|{int(self.augment)}",
             "image": rec.image,
             "object_points": state.points_at(pick), "object_uv": uv,
             "scene_points": state.scene_points, "scene_uv": state.scene_uv,
-            "corners": corners.astype(np.float32), "tokens": tokens, "types": types, "num_faces": num_faces,
             "normalization": {"centre": st.centre.copy(), "scale": st.scale, "yaw": st.yaw},
         }
+        if self.targets:
+            sample.update(self._targets(state, k))
+        else:
+            sample.update(self._no_targets(rec, k))
         if state.normals is not None:
             sample["object_normals"] = state.normals.reshape(-1, 3)[pick]
         return sample

@@ -241,3 +241,25 @@ def test_scene_transform_round_trip_and_shift_clipping():
     assert np.abs(q).max() <= 1 + 1e-9 and np.isclose(np.abs(q).max(), 1.0)  # clipped at the [-1, 1] wall
     np.testing.assert_allclose(st.inverse_points(q), p, atol=1e-9)
     np.testing.assert_allclose(transform_points(st.matrix(), p), q, atol=1e-9)
+
+
+def test_inference_samples_one_per_predicted_mask(processed_toy_world):
+    cfg = _cfg(processed_toy_world, depth="pred", masks="pred")
+    ds = ObjectDataset(cfg, "test", targets=False)
+    reader = PackedReader(processed_toy_world)
+    uid = reader.object_table("test")["uid"][0]
+    pm = reader.pred_masks(uid)
+    assert len(ds) + ds.skipped["too few valid points"] == len(pm.objects)
+    s = ds[0]
+    ann = pm.objects[s["pred_index"]]
+    assert s["inst_id"] == -1 and s["class_id"] == ann["class_id"] and s["score"] == ann["score"]
+    assert s["tokens"].tolist() == [ds.tok.bos_id] and np.isnan(s["corners"]).all()
+    # the points come from that predicted mask (pixels recovered from uv)
+    st = ds._image_state(ds.items[0][0])
+    h, w = st.valid.shape
+    hp, wp = padded_size(h, w)
+    cols = np.rint((s["object_uv"][:, 0] + 1) / 2 * wp - 0.5).astype(int)
+    rows = np.rint((s["object_uv"][:, 1] + 1) / 2 * hp - 0.5).astype(int)
+    assert pm.masks[s["pred_index"]][rows, cols].all()
+    batch = collate_objects([ds[i] for i in range(len(ds))], ds.tok.pad_id)
+    assert batch["tokens"].shape == (len(ds), 1) and batch["images"].shape[0] == 1
