@@ -263,3 +263,22 @@ def test_inference_samples_one_per_predicted_mask(processed_toy_world):
     assert pm.masks[s["pred_index"]][rows, cols].all()
     batch = collate_objects([ds[i] for i in range(len(ds))], ds.tok.pad_id)
     assert batch["tokens"].shape == (len(ds), 1) and batch["images"].shape[0] == 1
+
+
+def test_bad_items_are_counted_not_fatal(processed_toy_world, tmp_path):
+    import shutil
+
+    root = tmp_path / "world"
+    shutil.copytree(processed_toy_world, root)
+    reader = PackedReader(root)
+    uid = reader.object_table("train")["uid"][0]
+    n_first = len(reader.object_table("train")["inst_ids"][0])
+    (root / "pred" / "depth" / f"{uid}.png").unlink()  # one image loses its predicted depth
+    model = reader.object_table("train")["model_ids"][1][0]
+    (root / "processed" / f"{model}.json").write_text("{not json")  # one processed record is corrupt
+    good = ObjectDataset(_cfg(processed_toy_world, depth="pred"), "train")
+    ds = ObjectDataset(_cfg(root, depth="pred"), "train")
+    assert ds.skipped["bad image"] == n_first
+    assert ds.skipped["no processed mesh"] >= 1
+    assert 0 < len(ds) < len(good)
+    assert all(row != 0 for row, _ in ds.items)
