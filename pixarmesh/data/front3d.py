@@ -105,9 +105,14 @@ def read_ply(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _decode_image_cell(cell, where: str) -> np.ndarray:
-    """An `Image` feature cell ({"bytes", "path"}) as an array: (H, W, 3) RGB or (H, W) grey."""
+    """An `Image` feature cell ({"bytes", "path"}) or a nested-list array as an array: (H, W, 3) RGB or (H, W)."""
     import cv2
 
+    if isinstance(cell, (list, np.ndarray)):  # stored as an array column instead of an image
+        a = np.asarray(cell)
+        if a.ndim not in (2, 3) or not np.issubdtype(a.dtype, np.integer) or a.min(initial=0) < 0 or a.max(initial=0) > 255:
+            raise DataError(f"{where}: expected an 8-bit (H, W) or (H, W, 3) array, got {a.shape} {a.dtype}")
+        return a.astype(np.uint8)
     if isinstance(cell, dict) and cell.get("bytes"):
         a = cv2.imdecode(np.frombuffer(cell["bytes"], np.uint8), cv2.IMREAD_UNCHANGED)
     elif isinstance(cell, dict) and cell.get("path"):

@@ -182,3 +182,24 @@ def test_parquet_files_read_like_the_saved_dict(toy_world, tmp_path):
     np.testing.assert_array_equal(a.image, b.image)
     np.testing.assert_array_equal(a.depth_raw, b.depth_raw)
     np.testing.assert_array_equal(a.objects[0].vertices, b.objects[0].vertices)
+
+
+def test_array_columns_read_like_image_columns(toy_world, tmp_path):
+    """A packed variant that stores image / depth / mask as nested uint8 arrays reads the same."""
+    from datasets import Dataset, Features, List, Value
+
+    reader = PackedReader(toy_world)
+    ds = reader.split("val")
+    feats = dict(ds.features)
+    for k in ("image", "panoptic_mask"):
+        feats[k] = List(List(List(Value("uint8"))))
+    feats["depth"] = List(List(Value("uint8")))
+    rec = reader.record("val", 0, True)
+    row = {k: ds[0][k] for k in ("uid", "scene_id", "K", "wrd2cam_rect", "rect_inv", "objects")}
+    row.update(image=rec.image.tolist(), depth=rec.depth_raw.tolist(),
+               panoptic_mask=encode_panoptic(panoptic_id(rec.classes, rec.instances)).tolist())
+    out = tmp_path / "arr"
+    Dataset.from_list([row], features=Features(feats)).to_parquet(str(out / "val-00000.parquet"))
+    b = PackedReader(out).record("val", 0, True)
+    for name in ("image", "depth_raw", "classes", "instances", "K"):
+        np.testing.assert_array_equal(getattr(b, name), getattr(rec, name))
