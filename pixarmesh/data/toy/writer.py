@@ -24,8 +24,17 @@ from pathlib import Path
 
 import numpy as np
 
-from pixarmesh.data.schema import (ANNOTATIONS_FILE, CLASS_NAMES, MASKS_FILE, encode_depth, encode_panoptic,
-                                   encode_pred_depth, is_object_class, packed_features, panoptic_id)
+from pixarmesh.data.schema import (
+    ANNOTATIONS_FILE,
+    CLASS_NAMES,
+    MASKS_FILE,
+    encode_depth,
+    encode_panoptic,
+    encode_pred_depth,
+    is_object_class,
+    packed_features,
+    panoptic_id,
+)
 from pixarmesh.data.toy.furniture import FURNITURE_CLASSES, make_furniture
 from pixarmesh.data.toy.predicted import predicted_depth, predicted_masks
 from pixarmesh.data.toy.render import render
