@@ -35,7 +35,7 @@ import numpy as np
 
 from pixarmesh.data.augment import SceneTransform, jitter_depth, transform_from_extent
 from pixarmesh.data.front3d import DataError, ImageRecord, PackedReader, read_ply
-from pixarmesh.data.sampling import depth_normals, draw, erode3x3
+from pixarmesh.data.sampling import depth_normals, draw, erode3x3, normal_scales, smooth_depth
 from pixarmesh.geometry.boxes import aabb_corners, rotation_y, transform_points
 from pixarmesh.geometry.camera import gravity_from_camera, pixel_rays, uv_for_grid_sample
 from pixarmesh.tokenizers import tokenizer_from_config
@@ -259,6 +259,7 @@ class ObjectDataset:
         rng = np.random.default_rng([self.seed, self.epoch, row, 0])
         rec = self.reader.record(self.split, row)
         depth = np.array(self._depth(rec), np.float32)
+        observed = depth  # normals come from the depth before jitter (jitter moves points, not surfaces)
         if self.augment and self.data.depth_jitter > 0:
             depth = jitter_depth(depth, self.data.depth_jitter, rng)
         h, w = depth.shape
@@ -288,8 +289,9 @@ class ObjectDataset:
         st = transform_from_extent(lo, hi, bound, yaw, shift)
         normals = None
         if self.data.point_normals:
-            p_cv = (rays * depth).transpose(1, 2, 0)  # (H, W, 3) camera frame
-            normals = (depth_normals(p_cv).reshape(-1, 3) @ a.T).astype(np.float32).reshape(h, w, 3)
+            size, span = normal_scales(w)
+            p_cv = (rays * smooth_depth(observed, size)).transpose(1, 2, 0)  # (H, W, 3) camera frame
+            normals = (depth_normals(p_cv, span).reshape(-1, 3) @ a.T).astype(np.float32).reshape(h, w, 3)
         pick = flat[draw(len(flat), self.data.scene_points, rng)]
         pix = np.stack(np.divmod(pick, w), axis=1)  # (M, 2) (row, col)
         pred = None

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["erode3x3", "draw", "depth_normals"]
+__all__ = ["erode3x3", "draw", "depth_normals", "smooth_depth", "normal_scales"]
 
 
 def erode3x3(mask: np.ndarray) -> np.ndarray:
@@ -30,17 +30,46 @@ def draw(n: int, k: int, rng: np.random.Generator) -> np.ndarray:
     return np.concatenate([rng.permutation(n), rng.integers(0, n, k - n)]).astype(np.int64)
 
 
-def depth_normals(points_cv: np.ndarray) -> np.ndarray:
+def smooth_depth(depth: np.ndarray, size: int) -> np.ndarray:
+    """(H, W) float32 mean of the valid depths in a size x size window (NaN stays NaN); size 1 = identity.
+
+    Removes the staircase of the 8-bit packed depth (3.9 cm steps) before normals are estimated.
+    """
+    import cv2
+
+    d = np.asarray(depth, np.float32)
+    if size <= 1:
+        return d
+    ok = np.isfinite(d)
+    num = cv2.boxFilter(np.where(ok, d, 0).astype(np.float32), -1, (size, size), normalize=False)
+    den = cv2.boxFilter(ok.astype(np.float32), -1, (size, size), normalize=False)
+    out = num / np.maximum(den, 1e-6)
+    out[~ok] = np.nan
+    return out
+
+
+def normal_scales(width: int) -> tuple[int, int]:
+    """(smoothing window, difference span) in pixels for an image `width` wide: (9, 2) at 648, (1, 1) at 96.
+
+    Chosen on the toy world at 484 x 648: median |cos| to the true face normals 0.69 with neither,
+    0.998 with these.
+    """
+    return 2 * (width // 160) + 1, max(1, width // 320)
+
+
+def depth_normals(points_cv: np.ndarray, span: int = 1) -> np.ndarray:
     """(H, W, 3) unit normals of a camera-frame point map (H, W, 3) (NaN where invalid), facing the camera.
 
-    Central differences along rows and columns (one-sided at borders and next to invalid pixels);
+    Central differences over `span` pixels along rows and columns (one-pixel one-sided differences at
+    borders and next to invalid pixels);
     pixels without a usable neighbour pair get the direction back to the camera.
     """
     p = np.asarray(points_cv, np.float64)
     dc = np.full_like(p, np.nan)
     dr = np.full_like(p, np.nan)
-    dc[:, 1:-1] = p[:, 2:] - p[:, :-2]
-    dr[1:-1] = p[2:] - p[:-2]
+    k = int(span)
+    dc[:, k:-k] = p[:, 2 * k:] - p[:, : -2 * k]
+    dr[k:-k] = p[2 * k:] - p[: -2 * k]
     for d, fwd, bwd in ((dc, (slice(None), slice(1, None)), (slice(None), slice(None, -1))),
                         (dr, (slice(1, None),), (slice(None, -1),))):
         one = np.full_like(p, np.nan)
