@@ -46,20 +46,28 @@ def validate_mesh(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
 def quantize_mesh(vertices, faces, n: int) -> tuple[np.ndarray, np.ndarray]:
     """Quantized, cleaned mesh: (unique grid vertices (V', 3) int64, faces (F', 3) int64).
 
+    Requires n <= 2^21 and fewer than 2^21 distinct cells, so the int64 keys below cannot overflow.
+
     Vertices in one cell merge; faces that become degenerate or duplicate vanish; vertices no face
     uses are dropped. Vertex order is by first use in the kept faces, so the result is deterministic.
     """
     v, f = validate_mesh(vertices, faces)
+    if not 2 <= n <= 1 << 21:
+        raise ValueError(f"resolution must be in [2, 2^21], got {n}")
     if f.shape[0] == 0:
         return np.zeros((0, 3), np.int64), np.zeros((0, 3), np.int64)
     q = quantize(v, n)  # (V, 3)
-    cells, cell_of = np.unique(q, axis=0, return_inverse=True)
+    # 1-D keys sort like the rows they encode (lexicographically) and make np.unique ~10x faster
+    keys, cell_of = np.unique((q[:, 0] * n + q[:, 1]) * n + q[:, 2], return_inverse=True)
+    cells = np.stack([keys // (n * n), keys // n % n, keys % n], axis=1)  # (C, 3)
     f = cell_of.reshape(-1)[f]  # (F, 3) indices into cells
     ok = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])
     f = f[ok]
     if f.shape[0] == 0:
         return np.zeros((0, 3), np.int64), np.zeros((0, 3), np.int64)
-    _, first = np.unique(np.sort(f, axis=1), axis=0, return_index=True)
+    c = len(cells)
+    srt = np.sort(f, axis=1)
+    _, first = np.unique((srt[:, 0] * c + srt[:, 1]) * c + srt[:, 2], return_index=True)
     f = f[np.sort(first)]
     used, first_use = np.unique(f.reshape(-1), return_index=True)
     order = used[np.argsort(first_use)]  # cells in order of first use

@@ -67,3 +67,22 @@ def test_normalize_to_unit_cube():
     assert np.allclose((out.max(0) + out.min(0)) / 2, 0)
     with pytest.raises(ValueError, match="coincide"):
         normalize_to_unit_cube(np.ones((4, 3)))
+
+
+def test_quantize_mesh_matches_the_row_wise_reference():
+    """The 1-D-key implementation gives exactly what np.unique over rows gives."""
+    import trimesh
+
+    rng = np.random.default_rng(0)
+    mesh = trimesh.creation.icosphere(subdivisions=3)
+    v = mesh.vertices * rng.uniform(0.5, 1.0, 3)
+    f = np.concatenate([mesh.faces, mesh.faces[:50, ::-1], rng.integers(0, len(v), (30, 3))])
+    for n in (16, 512):
+        qv, qf = quantize_mesh(v, f, n)
+        q = quantize(v, n)
+        cells, cell_of = np.unique(q, axis=0, return_inverse=True)
+        ref = cell_of.reshape(-1)[f]
+        ref = ref[(ref[:, 0] != ref[:, 1]) & (ref[:, 1] != ref[:, 2]) & (ref[:, 0] != ref[:, 2])]
+        _, first = np.unique(np.sort(ref, axis=1), axis=0, return_index=True)
+        ref = ref[np.sort(first)]
+        assert np.array_equal(qv[qf], cells[ref])
