@@ -229,6 +229,13 @@ class ObjectDataset:
     def _depth(self, rec: ImageRecord) -> np.ndarray:
         return rec.depth if self.data.depth == "gt" else self.reader.pred_depth(rec.uid)
 
+    def __getstate__(self) -> dict:
+        """Pickled for data-loader workers without the per-image caches (megabytes each)."""
+        state = self.__dict__.copy()
+        state["_images"] = OrderedDict()
+        state["_ray_cache"] = {}
+        return state
+
     # --- sizes ------------------------------------------------------------------------------------
     def __len__(self) -> int:
         return len(self.items)

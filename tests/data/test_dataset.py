@@ -282,3 +282,15 @@ def test_bad_items_are_counted_not_fatal(processed_toy_world, tmp_path):
     assert ds.skipped["no processed mesh"] >= 1
     assert 0 < len(ds) < len(good)
     assert all(row != 0 for row, _ in ds.items)
+
+
+def test_pickles_small_and_equal_for_loader_workers(processed_toy_world):
+    import pickle
+
+    ds = ObjectDataset(_cfg(processed_toy_world), "train")
+    first = ds[0]
+    blob = pickle.dumps(ds)
+    assert len(blob) < 2_000_000  # the per-image caches stay behind
+    again = pickle.loads(blob)[0]
+    for key in ("object_points", "scene_points", "tokens", "corners"):
+        np.testing.assert_array_equal(first[key], again[key])
