@@ -31,7 +31,7 @@ BOUND = 0.95  # canonical frame: longest side spans [-BOUND, BOUND]
 def candidates_for(
     vertices: np.ndarray, faces: np.ndarray, qs=QS, targets=TARGETS, hausdorff_samples: int = 20000
 ) -> list[tuple[Candidate, np.ndarray, np.ndarray]]:
-    """Every (candidate, vertices (V', 3), faces (F', 3)) of a canonical-frame mesh."""
+    """Every (candidate, vertices (V', 3), faces (F', 3)) of a canonical-frame mesh, per q in order."""
     targets = sorted(targets)
     lo, hi = vertices.min(axis=0), vertices.max(axis=0)  # the original's AABB
     # planar decimation changes no geometry, so it runs once on the original (the expensive pass);
@@ -44,21 +44,22 @@ def candidates_for(
         if len(mf) == 0:
             continue
         pv, pf = planar_decimate(mv, mf)
-        bv, bf = bulk_reduce(pv, pf, targets[-1])  # shared by all targets of this q
-        for t in targets:
-            if len(pf) <= t:
-                cv, cf = pv, pf
-            else:
-                cv, cf = quadric_decimate(bv, bf, t)
-                if len(cf) > t or len(cf) == 0:
-                    continue
-                # optimal placement may push a vertex a little outside the original's AABB: clamp it
-                # back (projection onto the box never moves a point away from the surface inside it)
-                cv = np.clip(cv, lo, hi)
+        meets = [t for t in targets if len(pf) <= t]
+        if meets:  # already small enough: the planar mesh itself, for the smallest target it meets
+            h = hausdorff_distance(pv, pf, flat_v, flat_f, hausdorff_samples)
+            out.append((Candidate(q, meets[0], len(pf), len(pv), h), pv, pf))
+        cv, cf = bulk_reduce(pv, pf, targets[-1])
+        for t in reversed([t for t in targets if t < len(pf)]):
+            # cascade: each target from the previous (larger) result — measured on 100k-face shapes and
+            # the bunny: as close to the original as collapsing each from the full mesh, ~2.5x faster
+            cv, cf = quadric_decimate(cv, cf, t)
+            if len(cf) > t or len(cf) == 0:
+                break
+            # optimal placement may push a vertex a little outside the original's AABB: clamp it
+            # back (projection onto the box never moves a point away from the surface inside it)
+            cv = np.clip(cv, lo, hi)
             h = hausdorff_distance(cv, cf, flat_v, flat_f, hausdorff_samples)
             out.append((Candidate(q, t, len(cf), len(cv), h), cv, cf))
-            if len(pf) <= t:
-                break  # larger targets would give the same mesh
     return out
 
 

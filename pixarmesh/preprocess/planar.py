@@ -65,13 +65,32 @@ class _Decimator:
         self.d = offsets.tolist()
         self.dist_tol = dist_tol
         self.min_area2 = 2.0 * min_area  # twice the area, the cross-product length
-        self.vf: list[set[int]] = [set() for _ in range(len(self.v))]  # faces at each vertex
-        self.vv: list[set[int]] = [set() for _ in range(len(self.v))]  # neighbours of each vertex
-        for fi, (a, b, c) in enumerate(self.f):
-            for x, y, z in ((a, b, c), (b, c, a), (c, a, b)):
-                self.vf[x].add(fi)
-                self.vv[x].add(y)
-                self.vv[x].add(z)
+        # vertex -> faces and vertex -> neighbours, built on first use from a CSR table of the input:
+        # a mesh with a few flat vertices pays nothing for the rest
+        corner_order = np.argsort(faces.reshape(-1), kind="stable")  # (3F,)
+        self._csr_faces = corner_order // 3  # (3F,) face of each corner, grouped by vertex
+        self._csr_start = np.concatenate([[0], np.cumsum(np.bincount(faces.reshape(-1), minlength=len(vertices)))])
+        self._vf: dict[int, set[int]] = {}
+        self.modified: set[int] = set()  # faces whose row changed
+        self._vv: dict[int, set[int]] = {}
+
+    def vf(self, x: int) -> set[int]:
+        """Faces at vertex x (live, authoritative once built)."""
+        got = self._vf.get(x)
+        if got is None:
+            lo, hi = self._csr_start[x], self._csr_start[x + 1]
+            got = {fi for fi in self._csr_faces[lo:hi].tolist() if self.alive[fi] and x in self.f[fi]}
+            self._vf[x] = got
+        return got
+
+    def vv(self, x: int) -> set[int]:
+        """Neighbours of vertex x."""
+        got = self._vv.get(x)
+        if got is None:
+            got = {y for fi in self.vf(x) for y in self.f[fi]}
+            got.discard(x)
+            self._vv[x] = got
+        return got
 
     # --- geometry tests ---------------------------------------------------------------------------
     def _coplanar(self, f1: int, f2: int, u: int, w: int) -> bool:
@@ -100,7 +119,7 @@ class _Decimator:
     # --- topology ---------------------------------------------------------------------------------
     def _fan(self, u: int) -> dict[int, list[int]] | None:
         """Neighbour -> faces on edge (u, neighbour), or None when the one-ring is not a single disc."""
-        fids = self.vf[u]
+        fids = self.vf(u)
         if not fids:
             return None
         nb: dict[int, list[int]] = {}
@@ -140,16 +159,16 @@ class _Decimator:
             return []
         # low-degree targets first (no hub vertex with a huge fan forms), then the nearest
         pu = self.v[u]
-        return sorted(targets, key=lambda w: (len(self.vf[w]), _dot(_sub(self.v[w], pu), _sub(self.v[w], pu))))
+        return sorted(targets, key=lambda w: (len(self.vf(w)), _dot(_sub(self.v[w], pu), _sub(self.v[w], pu))))
 
     def _try_collapse(self, u: int, w: int, nb: dict[int, list[int]]) -> bool:
         shared = set(nb[w])  # faces on edge (u, w): they vanish
         apexes = {x for fi in shared for x in self.f[fi]} - {u, w}
-        if (self.vv[u] & self.vv[w]) != apexes:
+        if (self.vv(u) & self.vv(w)) != apexes:
             return False  # link condition: the common neighbours of u and w are the apexes
         v = self.v
         new_rows = []
-        for fi in self.vf[u]:
+        for fi in self.vf(u):
             if fi in shared:
                 continue
             row = [w if x == u else x for x in self.f[fi]]
@@ -161,19 +180,20 @@ class _Decimator:
         for fi in shared:
             self.alive[fi] = False
             for x in self.f[fi]:
-                self.vf[x].discard(fi)
+                self.vf(x).discard(fi)
         for fi, row, cross in new_rows:
+            self.modified.add(fi)
             self.f[fi] = row
             self.n[fi] = n = _unit(cross)
             self.d[fi] = _dot(n, v[row[0]])
-            self.vf[w].add(fi)
-        self.vf[u].clear()
-        for x in self.vv[u]:
-            self.vv[x].discard(u)
+            self.vf(w).add(fi)
+        self.vf(u).clear()
+        for x in self.vv(u):
+            self.vv(x).discard(u)
             if x != w:
-                self.vv[x].add(w)
-                self.vv[w].add(x)
-        self.vv[u].clear()
+                self.vv(x).add(w)
+                self.vv(w).add(x)
+        self.vv(u).clear()
         return True
 
     def run(self, candidates: np.ndarray) -> None:
@@ -195,10 +215,13 @@ class _Decimator:
                             queue.append(x)
                     break
 
-    def result(self) -> tuple[np.ndarray, np.ndarray]:
-        f = np.array([row for row, ok in zip(self.f, self.alive) if ok], np.int64).reshape(-1, 3)
-        used, inverse = np.unique(f.reshape(-1), return_inverse=True)
-        return np.array(self.v, np.float64)[used], inverse.reshape(-1, 3).astype(np.int64)
+    def result(self, vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The input arrays with the collapses applied (vertices never moved, so they are reused)."""
+        f = faces.copy()  # (F, 3)
+        changed = sorted(self.modified)
+        if changed:
+            f[changed] = np.array([self.f[fi] for fi in changed], np.int64)
+        return _compact(vertices, f[np.array(self.alive, bool)])
 
 
 def _candidates(v: np.ndarray, f: np.ndarray, dist_tol: float) -> np.ndarray:
@@ -206,7 +229,9 @@ def _candidates(v: np.ndarray, f: np.ndarray, dist_tol: float) -> np.ndarray:
     half = np.stack([f, np.roll(f, -1, axis=1)], axis=-1).reshape(-1, 2)  # (3F, 2) directed edges
     face_of = np.repeat(np.arange(len(f)), 3)  # (3F,)
     key = np.sort(half, axis=1)
-    edges, edge_id, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    code = key[:, 0] * len(v) + key[:, 1]  # (3F,) one int64 per undirected edge
+    codes, edge_id, counts = np.unique(code, return_inverse=True, return_counts=True)
+    edges = np.stack([codes // len(v), codes % len(v)], axis=1)  # (E, 2)
     edge_id = edge_id.reshape(-1)  # (3F,) undirected edge of each half-edge
     n = _face_normals(v, f)  # (F, 3)
     feature = counts != 2  # (E,) borders and non-manifold edges
@@ -237,6 +262,15 @@ def planar_decimate(
     f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)  # (F, 3)
     if len(f) == 0:
         return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
+    candidates = _candidates(v, f, dist_tol)
+    if len(candidates) == 0:
+        return _compact(v, f)
     dec = _Decimator(v, f, dist_tol, min_area)
-    dec.run(_candidates(v, f, dist_tol))
-    return dec.result()
+    dec.run(candidates)
+    return dec.result(v, f)
+
+
+def _compact(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Drop unreferenced vertices (keeping the order of the rest)."""
+    used, inverse = np.unique(f.reshape(-1), return_inverse=True)
+    return v[used], inverse.reshape(-1, 3).astype(np.int64)
