@@ -10,6 +10,7 @@ import pytest
 from pixarmesh.data.front3d import DataError, PackedReader, read_ply
 from pixarmesh.data.schema import DEPTH_STEP, PRED_DEPTH_MAX, decode_panoptic, encode_panoptic, panoptic_id
 from pixarmesh.data.toy.writer import _scene_row, make_catalog, split_of_scenes
+from pixarmesh.geometry.boxes import transform_points
 from pixarmesh.geometry.camera import depth_to_gravity, object_to_gravity
 from tests.conftest import TOY_HEIGHT, TOY_SCENES, TOY_SEED, TOY_WIDTH
 
@@ -203,3 +204,39 @@ def test_array_columns_read_like_image_columns(toy_world, tmp_path):
     b = PackedReader(out).record("val", 0, True)
     for name in ("image", "depth_raw", "classes", "instances", "K"):
         np.testing.assert_array_equal(getattr(b, name), getattr(rec, name))
+
+
+def test_rooms_place_objects_without_overlap_and_cameras_pitch_down(toy_world):
+    from pixarmesh.geometry.boxes import aabb_corners, box_iou
+
+    reader = PackedReader(toy_world)
+    pairs = 0
+    for rec in _all_records(reader):
+        boxes = [transform_points(o.transform, aabb_corners(*o.bounds)) for o in rec.objects]
+        for o in rec.objects:  # standing on the floor (y = 0), upright, yawed
+            t = o.transform[:3, :3]
+            assert abs(transform_points(o.transform, aabb_corners(*o.bounds))[:, 1].min()) < 1e-9
+            np.testing.assert_allclose(t[1], [0, np.linalg.norm(t[1]), 0], atol=1e-12)
+        for i in range(len(boxes)):
+            for j in range(i + 1, len(boxes)):
+                assert box_iou(boxes[i], boxes[j]) == 0.0
+                pairs += 1
+        pitch = np.arctan2(rec.rect_inv[1, 2], rec.rect_inv[1, 1])
+        assert 0.2 <= pitch <= 0.45  # looking down into the room
+        np.testing.assert_allclose(rec.rect_inv[0], [1, 0, 0], atol=1e-12)
+    assert pairs >= 5
+
+
+def test_catalog_has_every_class_low_and_high_poly():
+    import trimesh
+
+    catalog = make_catalog(0, 16)  # 4 models per class
+    assert sorted(catalog) == list(range(1, 12))
+    faces = [len(e.faces) for entries in catalog.values() for e in entries]
+    assert sum(f > 1000 for f in faces) >= 3  # marching-cubes variants give preprocessing real work
+    assert sum(f <= 300 for f in faces) >= len(faces) // 2  # mostly artist-like low poly
+    for entries in catalog.values():
+        for e in entries:
+            lo, hi = e.vertices.min(0), e.vertices.max(0)
+            assert abs(lo[1]) < 1e-9 and np.allclose((lo + hi)[[0, 2]], 0)  # on the floor, centred
+            assert trimesh.Trimesh(e.vertices, e.faces, process=False).volume > 0  # outward faces
