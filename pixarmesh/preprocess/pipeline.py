@@ -16,7 +16,12 @@ from __future__ import annotations
 import numpy as np
 
 from pixarmesh.geometry.mesh import normalize_to_unit_cube, validate_mesh
-from pixarmesh.preprocess.meshlab import bulk_reduce, hausdorff_distance, merge_close_vertices, quadric_decimate
+from pixarmesh.preprocess.meshlab import (
+    bulk_reduce,
+    hausdorff_distance,
+    merge_close_vertices,
+    quadric_decimate,
+)
 from pixarmesh.preprocess.planar import planar_decimate
 from pixarmesh.preprocess.select import TAU, Candidate, select_candidate
 from pixarmesh.preprocess.tokens import DEFAULT_TOKENIZERS, token_counts

@@ -119,7 +119,7 @@ def _stats(values: list[float]) -> dict:
     pct = np.percentile(a, [5, 25, 50, 75, 95])
     return {
         "count": int(a.size), "mean": float(a.mean()), "min": float(a.min()),
-        **{f"p{k}": float(x) for k, x in zip((5, 25, 50, 75, 95), pct)}, "max": float(a.max()),
+        **{f"p{k}": float(x) for k, x in zip((5, 25, 50, 75, 95), pct, strict=True)}, "max": float(a.max()),
     }
 
 

@@ -11,7 +11,7 @@ __all__ = ["DEFAULT_TOKENIZERS", "token_counts"]
 DEFAULT_TOKENIZERS = ("edgerunner", "bpt")
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _tokenizer(name: str):
     from pixarmesh.tokenizers import build_tokenizer
 

@@ -25,7 +25,7 @@ def voxel_surface(occupied: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     for axis in range(3):
         u, w = [a for a in range(3) if a != axis]
         step = np.diff(occ.astype(np.int8), axis=axis)  # +1: empty -> full along +axis
-        for cell in zip(*np.nonzero(step)):
+        for cell in zip(*np.nonzero(step), strict=True):
             base = list(cell)
             base[axis] += 1
             quad = []

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import trimesh
 from preprocess_meshes import sample_mesh_path, surface_distance_hausdorff
 
 from pixarmesh.geometry.mesh import normalize_to_unit_cube
