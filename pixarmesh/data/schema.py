@@ -16,7 +16,8 @@ Predicted inputs (the formats of Depth Pro and Grounded-SAM outputs as the pipel
   `pred/masks/{uid}/annotations.json` = ``{"image_id": uid, "height": H, "width": W,
   "objects": [{"index": k, "label": name, "class_id": int, "score": float,
   "box": [x0, y0, x1, y1]}, ...]}`` where `index` is the mask's position in `masks` and `box` is the
-  inclusive pixel box (x = column, y = row).
+  inclusive pixel box (x = column, y = row). The toy world adds `"source_inst_ids"` (the GT instances a
+  mask came from); readers ignore unknown keys.
 """
 
 from __future__ import annotations
