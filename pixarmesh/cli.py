@@ -62,7 +62,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--hausdorff-samples", type=int, default=20000, help="face samples per direction of the Hausdorff distance")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_run_preprocess)
+
+    p = sub.add_parser("perceive", help="Depth Pro + Grounded-SAM + floor gravity over a folder of photos, in the predicted-input formats")
+    p.add_argument("input", help="folder of images (.jpg .png ...)")
+    p.add_argument("--out", required=True, help="output folder: pred/depth, pred/masks, pred/camera (intrinsics, gravity), summary.json")
+    _add_perception_args(p)
+    p.set_defaults(func=_run_perceive)
     return parser
+
+
+def _add_perception_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--depth-model", default=None, help="Depth Pro: local folder or hub id (default apple/DepthPro-hf)")
+    p.add_argument("--seg-models", nargs=2, default=(None, None), metavar=("GDINO", "SAM"),
+                   help="GroundingDINO and SAM: local folders or hub ids (default IDEA-Research/grounding-dino-base facebook/sam-vit-huge)")
+    p.add_argument("--intrinsics", default=None, help="fx,fy,cx,cy in pixels (default: Depth Pro's focal estimate, centred principal point)")
+    p.add_argument("--device", default=None, help="torch device (default: cuda when available, else cpu)")
+    p.add_argument("--min-mask-pixels", type=int, default=1000, help="drop instance masks with fewer pixels")
 
 
 def _run_config_show(args: argparse.Namespace) -> int:
@@ -162,6 +177,38 @@ def _run_preprocess(args: argparse.Namespace) -> int:
         return 2
     brief = {k: summary[k] for k in ("total", "ok", "rejected", "failed", "skipped")}
     print(json.dumps({**brief, "faces_mean": summary["faces"].get("mean"), "summary": f"{args.out}/summary.json"}))
+    return 0
+
+
+def _perception_inputs(args: argparse.Namespace):
+    """(intrinsics or None, PerceptionSettings) from the shared perception options; ValueError when bad."""
+    from pixarmesh.perception.depth import parse_intrinsics
+    from pixarmesh.perception.frontend import PerceptionSettings
+    from pixarmesh.perception.instances import InstanceSettings
+
+    intrinsics = parse_intrinsics(args.intrinsics) if args.intrinsics else None
+    if args.min_mask_pixels < 0:
+        raise ValueError("--min-mask-pixels must be >= 0")
+    return intrinsics, PerceptionSettings(instances=InstanceSettings(min_pixels=args.min_mask_pixels))
+
+
+def _run_perceive(args: argparse.Namespace) -> int:
+    import json
+    import logging
+
+    from pixarmesh.perception.models import ModelNotFoundError
+    from pixarmesh.perception.runner import run_perceive
+
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        intrinsics, settings = _perception_inputs(args)
+        summary = run_perceive(args.input, args.out, args.depth_model, args.seg_models[0], args.seg_models[1],
+                               intrinsics, args.device, settings)
+    except (ModelNotFoundError, FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    brief = {k: summary[k] for k in ("total", "ok", "failed", "no_floor", "objects")}
+    print(json.dumps({**brief, "summary": f"{args.out}/summary.json"}))
     return 0
 
 

@@ -2,8 +2,8 @@
 
 `resolve_model(spec, role)` decides, before anything is loaded, where a model comes from: an existing
 local folder (it must hold `config.json` and weights), or a Hugging Face hub id that is already in the
-local cache (or, when the hub is reachable and not switched off with `HF_HUB_OFFLINE=1`, one that
-`from_pretrained` may download). A missing model raises `ModelNotFoundError` at once, naming what to
+local cache (or, when `HF_HUB_OFFLINE` is not set and one quick probe finds it on the hub, one that
+`from_pretrained` downloads). A missing model raises `ModelNotFoundError` at once, naming what to
 download and where to put it; `load_perception_models` resolves all three before loading any, so a
 run over a folder of photos never fails half-way for a missing model.
 """
@@ -17,6 +17,7 @@ from pathlib import Path
 __all__ = ["ModelRole", "ROLES", "ModelNotFoundError", "resolve_model", "LoadedModel", "PerceptionModels",
            "load_model", "load_perception_models", "default_device"]
 
+PROBE_TIMEOUT_S = 10.0
 WEIGHT_FILES = ("model.safetensors", "pytorch_model.bin", "model.safetensors.index.json",
                 "pytorch_model.bin.index.json")
 
@@ -81,7 +82,14 @@ def resolve_model(spec: str | os.PathLike | None, role: str | ModelRole) -> str:
     if _offline():
         raise ModelNotFoundError(f"{role.name} model {spec}: not a local folder and not in the Hugging Face "
                                  f"cache (HF_HUB_OFFLINE is set); {_hint(role)}")
-    return spec  # from_pretrained may download it; a failure there is reported by `load_model`
+    from huggingface_hub import HfApi
+
+    try:  # one quick probe, so an unreachable hub or an unknown id fails now, not after download retries
+        HfApi().model_info(spec, timeout=PROBE_TIMEOUT_S)
+    except Exception as e:  # connection errors, unknown repositories, gated repositories ...
+        raise ModelNotFoundError(f"{role.name} model {spec}: not a local folder, not in the Hugging Face cache, "
+                                 f"and the hub cannot provide it ({type(e).__name__}: {e}); {_hint(role)}") from None
+    return spec  # from_pretrained downloads it
 
 
 @dataclass
