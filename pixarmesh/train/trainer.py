@@ -24,6 +24,7 @@ import json
 import math
 import os
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,7 +42,7 @@ from pixarmesh.train.optim import build_optimizer, lr_at, set_lr
 from pixarmesh.train.preemption import PreemptionFlag
 from pixarmesh.train.sampler import BatchPlan, micro_batches, padding_fraction
 
-__all__ = ["TrainingData", "TrainResult", "train", "micro_seed"]
+__all__ = ["TrainingData", "ObjectTrainingData", "TrainResult", "train", "micro_seed", "validate"]
 
 
 class TrainingData(Protocol):
@@ -131,10 +132,34 @@ def _build_model(cfg: Config, tokenizer):
     return build_model(cfg, tokenizer)
 
 
-def _default_data(cfg: Config, split: str, tokenizer) -> TrainingData:
-    from pixarmesh.data.training import build_training_data
+class ObjectTrainingData:
+    """`TrainingData` over the data layer's per-object dataset of one split."""
 
-    return build_training_data(cfg, split, tokenizer)
+    def __init__(self, cfg: Config, split: str, tokenizer, train: bool | None = None):
+        from pixarmesh.data.dataset import ObjectDataset
+
+        self.dataset = ObjectDataset(cfg, split, train=train, tokenizer=tokenizer)
+        self.pad_id = tokenizer.pad_id
+        self.lengths = self.dataset.lengths()
+        if len(self.dataset) == 0:
+            raise ValueError(f"{cfg.data.root} [{split}]: no usable objects (skipped: {dict(self.dataset.skipped)})")
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def sample(self, index: int, epoch: int) -> dict:
+        if self.dataset.epoch != epoch:
+            self.dataset.set_epoch(epoch)
+        return self.dataset[index]
+
+    def collate(self, samples: list[dict]) -> dict:
+        from pixarmesh.data.collate import collate_objects
+
+        return collate_objects(samples, self.pad_id)
+
+
+def _default_data(cfg: Config, split: str, tokenizer) -> TrainingData:
+    return ObjectTrainingData(cfg, split, tokenizer)
 
 
 def train(cfg: Config, data: TrainingData | None = None, val_data: TrainingData | None = None,
@@ -154,8 +179,10 @@ def train(cfg: Config, data: TrainingData | None = None, val_data: TrainingData 
     tokenizer = tokenizer or tokenizer_from_config(cfg.tokenizer)
     data = data if data is not None else _default_data(cfg, cfg.data.train_split, tokenizer)
     if val_data is None and t.val_every > 0:
-        with contextlib.suppress(FileNotFoundError, KeyError):
+        try:
             val_data = _default_data(cfg, cfg.data.val_split, tokenizer)
+        except (ValueError, KeyError, FileNotFoundError) as e:  # the data layer's errors name the file
+            warnings.warn(f"no validation during training: {e}", stacklevel=2)
     plan = BatchPlan(num_samples=len(data), global_batch=t.global_batch_size, micro_batch=t.micro_batch_size,
                      world_size=dist.world_size, seed=t.seed, bucket_window=t.bucket_window)
     lengths = np.asarray(data.lengths)
