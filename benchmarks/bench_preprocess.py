@@ -4,6 +4,8 @@ Each shape (sphere, rounded box, torus) is extracted at the smallest grid resolu
 least `--faces` faces, then `process_mesh` runs with the paper's settings (q in {128, 256, 512, 1024},
 targets 800 / 2000 / 4000, tau = 0.01, both tokenizers) on one thread, `--repeats` times. The time is
 split by stage (merge, planar, bulk fast-simplification, pymeshlab quadric, Hausdorff, tokens).
+A second table compares pymeshlab's quadric collapse alone with the bulk fast-simplification
+reduction followed by pymeshlab (what the pipeline does) on each target: time and Hausdorff distance.
 
     .venv/bin/python benchmarks/bench_preprocess.py [--faces 100000] [--repeats 2]
 
@@ -71,11 +73,41 @@ def _shape(name: str, min_faces: int):
         res = int(res * (min_faces / len(f)) ** 0.5) + 2  # faces grow with res^2
 
 
+def _compare_bulk(shapes: dict) -> list[dict]:
+    """pymeshlab's quadric collapse alone vs fast-simplification bulk reduction + pymeshlab, per target."""
+    import pymeshlab
+
+    from pixarmesh.geometry.mesh import normalize_to_unit_cube
+    from pixarmesh.preprocess.meshlab import bulk_reduce, hausdorff_distance, quadric_decimate
+
+    rows = []
+    for name, (v, f) in shapes.items():
+        v, _, _ = normalize_to_unit_cube(v)
+        for target in pipeline.TARGETS:
+            t = time.perf_counter()
+            ms = pymeshlab.MeshSet()
+            ms.add_mesh(pymeshlab.Mesh(v, f))
+            ms.meshing_decimation_quadric_edge_collapse(
+                targetfacenum=target, qualitythr=0.3, preserveboundary=True, preservenormal=True,
+                optimalplacement=True, planarquadric=True, autoclean=True,
+            )
+            alone_s = time.perf_counter() - t
+            m = ms.current_mesh()
+            alone_h = hausdorff_distance(m.vertex_matrix(), m.face_matrix(), v, f)
+            t = time.perf_counter()
+            bv, bf = quadric_decimate(*bulk_reduce(v, f, target), target)
+            bulk_s = time.perf_counter() - t
+            rows.append({"shape": name, "target": target, "pymeshlab_s": alone_s, "pymeshlab_hausdorff": alone_h,
+                         "bulk_s": bulk_s, "bulk_hausdorff": hausdorff_distance(bv, bf, v, f)})
+    return rows
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--faces", type=int, default=100_000, help="minimum input faces per shape")
     ap.add_argument("--repeats", type=int, default=2, help="runs per shape")
     ap.add_argument("--out", default=str(ROOT / "benchmarks/results/bench_preprocess.json"))
+    ap.add_argument("--no-compare", action="store_true", help="skip the pymeshlab-alone vs bulk comparison")
     args = ap.parse_args()
 
     clock: dict = defaultdict(float)
@@ -84,9 +116,10 @@ def main() -> int:
     v, f = sdf_mesh("sphere", 24)
     pipeline.process_mesh(v, f)
 
-    rows = []
+    rows, shapes = [], {}
     for name in SDF_SHAPES:
         v, f, res = _shape(name, args.faces)
+        shapes[name] = (v, f)
         times, stages = [], defaultdict(float)
         for _ in range(args.repeats):
             clock.clear()
@@ -110,8 +143,14 @@ def main() -> int:
         chosen = f"{c['q']}, {c['target_faces']}, {c['faces']}, {c['hausdorff']:.4f}"
         print(f"{r['shape']:<12} {r['input_faces']:>9} {r['seconds']:>7.2f} {r['meshes_per_min_per_core']:>13.1f}  {chosen:<32} {st}")
     print(f"{'mean':<12} {'':>9} {mean_sec:>7.2f} {60.0 / mean_sec:>13.1f}")
+    compare = [] if args.no_compare else _compare_bulk(shapes)
+    if compare:
+        print(f"\n{'shape':<12} {'target':>6} {'pymeshlab s':>11} {'H':>8} {'bulk+pml s':>10} {'H':>8}")
+        for r in compare:
+            print(f"{r['shape']:<12} {r['target']:>6} {r['pymeshlab_s']:>11.2f} {r['pymeshlab_hausdorff']:>8.4f} "
+                  f"{r['bulk_s']:>10.2f} {r['bulk_hausdorff']:>8.4f}")
     result = {
-        "benchmark": "preprocess", "rows": rows, "mean_seconds": mean_sec, "meshes_per_min_per_core": 60.0 / mean_sec,
+        "benchmark": "preprocess", "rows": rows, "bulk_vs_pymeshlab": compare, "mean_seconds": mean_sec, "meshes_per_min_per_core": 60.0 / mean_sec,
         "settings": {"qs": list(pipeline.QS), "targets": list(pipeline.TARGETS), "tau": 0.01, "tokenizers": ["edgerunner", "bpt"]},
         "machine": {"python": platform.python_version(), "cpu_count": os.cpu_count(), "note": "shared machine: pessimistic"},
     }

@@ -90,10 +90,11 @@ def test_max_tokens_rejects_and_a_rerun_keeps_the_rejection(tmp_path):
     v, f = sdf_mesh("sphere", 20)
     _write(tmp_path / "sphere.ply", trimesh.Trimesh(v, f, process=False).export(file_type="ply"))
     listing = tmp_path / "meshes.txt"
-    listing.write_text("# two meshes\ncube.obj\n\n" + str(tmp_path / "sphere.ply") + "\n")
+    listing.write_text("# two meshes and a missing one\ncube.obj\n\n" + str(tmp_path / "sphere.ply") + "\nmissing.obj\n")
     out = tmp_path / "out"
     summary = run_preprocess(listing, out, max_tokens=100, progress=False, tokenizers=("edgerunner",))
-    assert (summary["total"], summary["ok"], summary["rejected"]) == (2, 1, 1)
+    assert (summary["total"], summary["ok"], summary["rejected"], summary["failed"]) == (3, 1, 1, 1)
+    assert summary["failures"] == [{"source": str(tmp_path / "missing.obj"), "reason": f"{tmp_path / 'missing.obj'}: no such file"}]
     assert (out / "cube.json").exists() and (out / "cube.ply").exists()
     rejected = json.loads((out / "sphere.rejected.json").read_text())
     assert rejected["status"] == "rejected" and rejected["tokens"]["edgerunner"] > 100
@@ -101,7 +102,7 @@ def test_max_tokens_rejects_and_a_rerun_keeps_the_rejection(tmp_path):
     assert not (out / "sphere.ply").exists() and not (out / "sphere.json").exists()
     assert summary["rejections"] == [{"source": str(tmp_path / "sphere.ply"), "reason": rejected["reason"]}]
     again = run_preprocess(listing, out, max_tokens=100, progress=False, tokenizers=("edgerunner",))
-    assert (again["skipped"], again["processed"], again["rejected"]) == (2, 0, 1)
+    assert (again["skipped"], again["processed"], again["rejected"], again["failed"]) == (2, 1, 1, 1)
 
 
 def test_an_output_folder_inside_the_input_is_not_read_back(tmp_path):
