@@ -9,6 +9,11 @@ Per image `uid`, under `root`:
 - `pred/camera/{uid}.json`: image size, K and where it came from, Depth Pro's FoV, and the gravity
   estimate (pitch, roll, `rect_inv`, `wrd2cam_rect`, the floor plane).
 
+`write_packed(root, items)` also writes the photos as packed rows (`root/packed`, one split, no GT
+objects; the uint8 packed depth is the coarse GT encoding, so read depth with `data.depth: pred`),
+`pred/` for each and `meta/test_obj.jsonl` / `meta/test_scene.jsonl`: a dataset root that
+`PackedReader` opens like the toy world.
+
 Every file is written atomically (`pixarmesh.io`).
 """
 
@@ -20,11 +25,19 @@ from pathlib import Path
 
 import numpy as np
 
-from pixarmesh.data.schema import ANNOTATIONS_FILE, CLASS_NAMES, MASKS_FILE, encode_pred_depth
+from pixarmesh.data.schema import (
+    ANNOTATIONS_FILE,
+    CLASS_NAMES,
+    MASKS_FILE,
+    encode_panoptic,
+    encode_pred_depth,
+    packed_features,
+    panoptic_id,
+)
 from pixarmesh.io import atomic_dir, atomic_write_bytes, atomic_write_text
 from pixarmesh.perception.instances import mask_box
 
-__all__ = ["write_perceived", "annotations", "camera_json", "depth_png", "CAMERA_DIR"]
+__all__ = ["write_perceived", "write_packed", "packed_row", "annotations", "camera_json", "depth_png", "CAMERA_DIR"]
 
 CAMERA_DIR = "camera"
 
@@ -77,3 +90,34 @@ def write_perceived(root: str | Path, p, source: str | None = None) -> dict[str,
     atomic_write_text(cam_path, json.dumps(camera_json(p, source), indent=1))
     return {"depth": depth_path, "masks": mask_dir / MASKS_FILE, "annotations": mask_dir / ANNOTATIONS_FILE,
             "camera": cam_path}
+
+
+def packed_row(p) -> dict:
+    """A packed-schema row of a `PerceivedImage` (panoptic ids = 1000 class + instance, no GT objects)."""
+    rec = p.to_record()
+    ids = np.where(rec.instances > 0, panoptic_id(rec.classes, rec.instances), 0)
+    empty = {"bounds": [], "transforms": [], "model_ids": [], "inst_ids": [], "vertices": [], "faces": []}
+    return {"uid": p.uid, "scene_id": rec.scene_id, "image": rec.image, "depth": rec.depth_raw,
+            "K": rec.K.tolist(), "wrd2cam_rect": rec.wrd2cam_rect.tolist(), "rect_inv": rec.rect_inv.tolist(),
+            "panoptic_mask": encode_panoptic(ids), "objects": empty}
+
+
+def write_packed(root: str | Path, items: list, split: str = "test", sources: list | None = None) -> Path:
+    """Write `PerceivedImage`s as a dataset root (module docstring); `root/packed` appears in one rename."""
+    import datasets
+    from datasets import Dataset, DatasetDict
+
+    if not items:
+        raise ValueError(f"{root}: no images to pack")
+    datasets.disable_progress_bars()
+    root = Path(root)
+    for i, p in enumerate(items):
+        write_perceived(root, p, None if sources is None else sources[i])
+    with atomic_dir(root / "packed") as tmp:
+        DatasetDict({split: Dataset.from_list([packed_row(p) for p in items], features=packed_features())}
+                    ).save_to_disk(str(tmp))
+    lines = "".join(json.dumps({"image_id": p.uid, "width": int(p.depth.shape[1]), "height": int(p.depth.shape[0])})
+                    + "\n" for p in items)
+    for name in ("test_obj", "test_scene"):
+        atomic_write_text(root / "meta" / f"{name}.jsonl", lines)
+    return root / "packed"

@@ -19,6 +19,7 @@ from pixarmesh.perception.frontend import PerceptionSettings, clean_masks, paint
 from pixarmesh.perception.gravity import GravityWarning
 from pixarmesh.perception.instances import InstanceSettings
 from pixarmesh.perception.runner import image_uids, read_image, run_perceive
+from pixarmesh.perception.writer import write_packed
 
 SMALL = PerceptionSettings(instances=InstanceSettings(min_pixels=100))
 
@@ -167,3 +168,31 @@ def test_read_image_and_uids(tmp_path):
         read_image(tmp_path / "bad.jpg")
     assert image_uids([tmp_path / "a.png", tmp_path / "a.jpg", tmp_path / "b.png"]) == ["a_png", "a_jpg", "b"]
     assert encode_pred_depth(np.array([[25.0]]))[0, 0] == 65535  # beyond 20 m clips
+
+
+@pytest.mark.slow
+def test_write_packed_is_a_dataset_root(tiny_models, tmp_path):
+    rng = np.random.default_rng(5)
+    items = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for i in range(2):
+            img = (rng.random((40, 56, 3)) * 255).astype(np.uint8)
+            items.append(perceive_image(img, tiny_models, (60.0, 60.0, 27.5, 19.5), uid=f"p{i}", settings=SMALL))
+    write_packed(tmp_path / "root", items)
+    reader = PackedReader(tmp_path / "root")
+    assert reader.splits == ["test"] and [s["image_id"] for s in reader.eval_subset("test_scene")] == ["p0", "p1"]
+    for i, p in enumerate(items):
+        rec, want = reader.record("test", i), p.to_record()
+        assert rec.uid == p.uid and rec.objects == []
+        np.testing.assert_array_equal(rec.image, p.image)
+        np.testing.assert_allclose(rec.K, p.K)
+        np.testing.assert_allclose(rec.rect_inv, p.rect_inv)
+        np.testing.assert_allclose(rec.wrd2cam_rect, np.eye(4))
+        np.testing.assert_array_equal(rec.classes, want.classes)
+        np.testing.assert_array_equal(rec.instances, want.instances)
+        np.testing.assert_array_equal(rec.depth_raw, want.depth_raw)
+        np.testing.assert_array_equal(reader.pred_masks(p.uid).masks, p.instances.masks)
+        np.testing.assert_allclose(reader.pred_depth(p.uid), np.minimum(p.depth, PRED_DEPTH_MAX), atol=20 / 65535)
+    with pytest.raises(ValueError, match="no images"):
+        write_packed(tmp_path / "empty", [])
