@@ -132,3 +132,22 @@ def test_stage1_mode_stops_at_sep():
         assert len(o.tokens) == tok.pose_length + 2 and o.tokens[-1] == tok.sep_id
         assert o.error is None and o.corners.shape == (8, 3) and o.vertices is None
         assert math.isfinite(float(o.corners.sum()))
+
+
+@pytest.mark.gpu
+@pytest.mark.parametrize("conditioning", ["prefix", "cross_attention"])
+def test_cuda_generation_matches_cpu_and_stays_in_the_grammar(conditioning):
+    tok = TOKENIZERS["edgerunner"]()
+    model, batch, cond = model_and_cond(tok, conditioning)
+    g = tok.grammar()
+    s = SamplingConfig(max_new_tokens=100)
+    cpu = generate_tokens(model.decoder, cond, tok.bos_id, g, s)
+    model.cuda()
+    cuda = generate_tokens(model.decoder, cond.cuda(), tok.bos_id, g, s)
+    for a, b in zip(cpu, cuda):  # float64 on both devices: the same greedy choices
+        np.testing.assert_array_equal(a["tokens"], b["tokens"])
+    batch = {k: v.cuda() if torch.is_tensor(v) else v for k, v in batch.items()}
+    objs = generate_objects(model.float(), batch, tok, SamplingConfig(temperature=1.0, max_new_tokens=300))
+    for o in objs:
+        assert g.accepts_prefix(o.tokens)
+        assert o.error is None or o.error.startswith("hit the max-token cap")
