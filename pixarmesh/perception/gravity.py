@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pixarmesh.geometry.camera import FLIP, backproject
+from pixarmesh.geometry.camera import FLIP, backproject, gravity_from_camera
 
 __all__ = ["GravityWarning", "Gravity", "FloorSettings", "rect_from_pitch_roll", "pitch_roll_from_rect",
            "rect_from_up", "fit_floor", "estimate_gravity", "statistical_inliers"]
@@ -69,8 +69,10 @@ class Gravity:
     message: str = ""
 
     def to_json(self) -> dict:
+        rectify = gravity_from_camera(self.wrd2cam_rect, self.rect_inv)  # (4, 4) OpenCV camera -> gravity
         return {"pitch_deg": self.pitch_deg, "roll_deg": self.roll_deg, "rect_inv": self.rect_inv.tolist(),
-                "wrd2cam_rect": self.wrd2cam_rect.tolist(), "floor_found": self.floor_found,
+                "wrd2cam_rect": self.wrd2cam_rect.tolist(), "camera_to_gravity": rectify[:3, :3].tolist(),
+                "floor_found": self.floor_found,
                 "floor_normal_cv": None if self.floor_normal is None else self.floor_normal.tolist(),
                 "camera_height": self.camera_height, "floor_inliers": self.floor_inliers,
                 "fitted_points": self.fitted_points, "message": self.message}

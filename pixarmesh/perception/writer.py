@@ -7,7 +7,8 @@ Per image `uid`, under `root`:
   width, objects with index, label, class_id, score, box = the mask's inclusive pixel box, plus
   `det_box` (the detector's box) and `mask_score` (SAM's predicted IoU)); the folder appears in one rename;
 - `pred/camera/{uid}.json`: image size, K and where it came from, Depth Pro's FoV, and the gravity
-  estimate (pitch, roll, `rect_inv`, `wrd2cam_rect`, the floor plane).
+  estimate (pitch, roll, `rect_inv`, `wrd2cam_rect`, `camera_to_gravity` = the rotation taking
+  OpenCV camera points to the gravity frame, the floor plane).
 
 `write_packed(root, items)` also writes the photos as packed rows (`root/packed`, one split, no GT
 objects; the uint8 packed depth is the coarse GT encoding, so read depth with `data.depth: pred`),

@@ -115,6 +115,7 @@ def test_perceive_folder_writes_what_the_reader_reads(tiny_models, toy_world, tm
         assert set(cam["gravity"]) >= {"pitch_deg", "roll_deg", "rect_inv", "wrd2cam_rect", "floor_found"}
         rect = np.asarray(cam["gravity"]["rect_inv"])
         np.testing.assert_allclose(rect @ rect.T, np.eye(3), atol=1e-9)
+        np.testing.assert_allclose(cam["gravity"]["camera_to_gravity"], rect.T @ np.diag([-1.0, -1.0, 1.0]), atol=1e-12)
         depth = reader.pred_depth(uid)
         png = cv2.imread(str(world / "pred" / "depth" / f"{uid}.png"), cv2.IMREAD_UNCHANGED)
         assert png.dtype == np.uint16 and png.shape == (72, 96)
