@@ -1,9 +1,11 @@
 """One mesh through the whole preprocessing: canonical frame, candidates, Hausdorff, selection, tokens.
 
-Order of the steps: planar decimation of the original (exact: the surface does not change), then per
-q: merge vertices closer than 1/q, planar decimation again (what the merge made flat), quadric
-collapse. Merging after the exact planar pass rather than before it keeps the paper's steps and saves
-three of the four expensive planar passes; the merge then acts on the vertices that carry geometry.
+Order of the steps: weld coincident vertices (closer than 1e-6), planar decimation of that mesh
+(exact: the surface does not change), then per q: merge vertices closer than 1/q, planar decimation
+again (what the merge made flat), quadric collapse. Merging after the exact planar pass rather than
+before it keeps the paper's steps and saves three of the four expensive planar passes; the merge then
+acts on the vertices that carry geometry. The Hausdorff reference is the welded planar mesh: the
+original surface (within 1e-5) with fewer faces to sample and query.
 
 Candidates (documented choice): for each q, the merged + planar-decimated mesh is collapsed to every
 target it exceeds; for the smallest target it already meets, the planar result itself is the
@@ -31,6 +33,7 @@ __all__ = ["process_mesh", "candidates_for", "QS", "TARGETS", "BOUND"]
 QS = (128, 256, 512, 1024)
 TARGETS = (800, 2000, 4000)
 BOUND = 0.95  # canonical frame: longest side spans [-BOUND, BOUND]
+WELD = 1e-6  # canonical-frame distance under which vertices are the same point (before any decimation)
 
 
 def candidates_for(
@@ -42,7 +45,9 @@ def candidates_for(
     # planar decimation changes no geometry, so it runs once on the original (the expensive pass);
     # after each merge a second pass removes only what the merge made flat. The planar mesh is also
     # the Hausdorff reference: the same surface with fewer faces to sample and query.
-    flat_v, flat_f = planar_decimate(vertices, faces)
+    # weld exact duplicates first (UV seams, per-face vertices) so both sides of a seam are decimated
+    # as one surface and the later merges create no T-junctions
+    flat_v, flat_f = planar_decimate(*merge_close_vertices(vertices, faces, WELD))
     out = []
     for q in qs:
         mv, mf = merge_close_vertices(flat_v, flat_f, 1.0 / q)

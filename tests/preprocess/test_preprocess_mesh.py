@@ -70,3 +70,21 @@ def test_a_tokenizer_failure_is_recorded_not_raised(monkeypatch):
     assert record["token_errors"] == {"bpt": "ValueError: cannot encode this"}
     rejected, _ = process_mesh(v, f, tokenizers=("edgerunner", "bpt"), max_tokens=1000)
     assert rejected["status"] == "rejected" and rejected["reason"].startswith("bpt: token count unavailable")
+
+
+def test_a_box_with_split_sides_is_welded_into_one_closed_12_face_mesh():
+    box = trimesh.creation.box((1.0, 1.0, 1.0))
+    for _ in range(3):
+        box = box.subdivide()
+    # every side its own vertices (as an OBJ with per-face normals or UV seams stores them)
+    sides = np.round(box.face_normals).astype(int)
+    parts = []
+    for axis in range(3):
+        for sign in (-1, 1):
+            part = box.submesh([np.flatnonzero(sides[:, axis] == sign)], append=True)
+            parts.append(part)
+    split = trimesh.util.concatenate(parts)
+    assert len(split.vertices) > len(box.vertices)
+    record, (v, f) = process_mesh(split.vertices, split.faces, tokenizers=())
+    out = trimesh.Trimesh(v, f, process=False)
+    assert record["faces"] == 12 and record["vertices"] == 8 and out.is_watertight
