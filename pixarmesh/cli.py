@@ -67,6 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("input", help="folder of images (.jpg .png ...)")
     p.add_argument("--out", required=True, help="output folder: pred/depth, pred/masks, pred/camera (intrinsics, gravity), summary.json")
     _add_perception_args(p)
+    p.add_argument("--overwrite", action="store_true", help="redo images a previous run into --out finished")
     p.set_defaults(func=_run_perceive)
     return parser
 
@@ -203,11 +204,11 @@ def _run_perceive(args: argparse.Namespace) -> int:
     try:
         intrinsics, settings = _perception_inputs(args)
         summary = run_perceive(args.input, args.out, args.depth_model, args.seg_models[0], args.seg_models[1],
-                               intrinsics, args.device, settings)
+                               intrinsics, args.device, settings, overwrite=args.overwrite)
     except (ModelNotFoundError, FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    brief = {k: summary[k] for k in ("total", "ok", "failed", "no_floor", "objects")}
+    brief = {k: summary[k] for k in ("total", "ok", "failed", "skipped", "no_floor", "objects")}
     print(json.dumps({**brief, "summary": f"{args.out}/summary.json"}))
     return 0
 

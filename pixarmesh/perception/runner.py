@@ -4,7 +4,8 @@ All three models are resolved and loaded first (a missing one fails at once, bef
 each image is read, perceived and written in the predicted-input formats (`writer`). A bad image
 (unreadable, wrong shape, a model error on it) is counted and skipped. The run ends with
 `DIR/summary.json` and `DIR/meta/perceived.jsonl` (one ``{"image_id", "width", "height"}`` line per
-written image, the evaluation-subset format of `PackedReader.eval_subset`).
+written image, the evaluation-subset format of `PackedReader.eval_subset`). Rerunning into the same
+folder skips the images already finished (their camera JSON, written last, exists), unless `overwrite`.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from pixarmesh.io import atomic_write_text
 from pixarmesh.perception.frontend import PerceptionSettings, perceive_image
 from pixarmesh.perception.gravity import GravityWarning
 from pixarmesh.perception.models import load_perception_models
-from pixarmesh.perception.writer import write_perceived
+from pixarmesh.perception.writer import CAMERA_DIR, write_perceived
 
 __all__ = ["IMAGE_SUFFIXES", "list_images", "read_image", "image_uids", "run_perceive"]
 
@@ -61,18 +62,36 @@ def read_image(path: str | Path) -> np.ndarray:
     return np.ascontiguousarray(img[..., 2::-1])  # BGR(A) -> RGB
 
 
+def _finished(out: Path, uid: str) -> dict | None:
+    """The record of an image a previous run finished (its camera JSON is written last), else None."""
+    cam = out / "pred" / CAMERA_DIR / f"{uid}.json"
+    try:
+        js = json.loads(cam.read_text())
+        return {"image_id": uid, "width": int(js["width"]), "height": int(js["height"]),
+                "objects": int(js["detections"].get("masks", 0))}
+    except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError):
+        return None
+
+
 def run_perceive(input_dir, out, depth_model=None, detector=None, segmenter=None, intrinsics=None,
                  device: str | None = None, settings: PerceptionSettings | None = None,
-                 models=None) -> dict:
-    """Perceive every image of `input_dir` into `out` (module docstring); returns the summary dict."""
+                 models=None, overwrite: bool = False) -> dict:
+    """Perceive every image of `input_dir` into `out` (module docstring); returns the summary dict.
+
+    Images finished by an earlier run into the same `out` are skipped unless `overwrite`.
+    """
     start = time.time()
     settings = settings or PerceptionSettings()
     out = Path(out)
     paths = list_images(input_dir)
     if models is None:
         models = load_perception_models(depth_model, detector, segmenter, device)
-    done, failures, no_floor = [], [], 0
+    done, failures, no_floor, skipped = [], [], 0, 0
     for path, uid in zip(paths, image_uids(paths), strict=True):
+        if not overwrite and (prev := _finished(out, uid)) is not None:
+            done.append(prev)
+            skipped += 1
+            continue
         try:
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always")
@@ -90,7 +109,7 @@ def run_perceive(input_dir, out, depth_model=None, detector=None, segmenter=None
         done.append({"image_id": uid, "width": int(w), "height": int(h), "objects": len(p.instances)})
     atomic_write_text(out / "meta" / "perceived.jsonl",
                       "".join(json.dumps({k: d[k] for k in ("image_id", "width", "height")}) + "\n" for d in done))
-    summary = {"total": len(paths), "ok": len(done), "failed": len(failures), "no_floor": no_floor,
+    summary = {"total": len(paths), "ok": len(done), "failed": len(failures), "skipped": skipped, "no_floor": no_floor,
                "objects": int(sum(d["objects"] for d in done)), "failures": failures,
                "models": {k: getattr(models, k).source for k in ("depth", "detector", "segmenter")},
                "intrinsics": None if intrinsics is None else list(intrinsics),

@@ -106,6 +106,13 @@ def test_perceive_folder_writes_what_the_reader_reads(tiny_models, toy_world, tm
     assert summary["total"] == len(uids) + 1 and summary["ok"] == len(uids) and summary["failed"] == 1
     assert summary["failures"][0]["file"].endswith("broken.jpg")
     assert json.loads((world / "summary.json").read_text())["failed"] == 1
+    # a rerun skips what is finished (the bad image is tried again); --overwrite redoes it
+    again = run_perceive(photos, world, settings=SMALL, models=tiny_models)
+    assert (again["ok"], again["skipped"], again["failed"]) == (len(uids), len(uids), 1)
+    assert again["objects"] == summary["objects"]
+    (world / "pred" / "camera" / f"{uids[0]}.json").write_text("{broken")  # half-finished: redone
+    assert run_perceive(photos, world, settings=SMALL, models=tiny_models)["skipped"] == len(uids) - 1
+    assert run_perceive(photos, world, settings=SMALL, models=tiny_models, overwrite=True)["skipped"] == 0
     reader = PackedReader(world)
     subset = reader.eval_subset("perceived")
     assert [s["image_id"] for s in subset] == uids
