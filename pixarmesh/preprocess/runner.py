@@ -87,17 +87,17 @@ def _process_job(job: Job, options: dict) -> dict:
     try:
         vertices, faces = load_mesh(job.source)
         record, (v, f) = process_mesh(vertices, faces, **options)
-    except Exception as e:  # bad input or a failing step: count it, keep the run going
+        record = {"source": job.source, **record}
+        if record["status"] == "ok":
+            write_ply(job.ply, v, f)  # the mesh first: the record's existence marks it finished
+            atomic_write_text(job.record, json.dumps(record, indent=1))
+        else:
+            atomic_write_text(job.rejected, json.dumps(record, indent=1))
+    except Exception as e:  # bad input, a failing step or a failed write: count it, keep the run going
         reason = str(e) if isinstance(e, ValueError) else f"{type(e).__name__}: {e}"
         if not reason.startswith(job.source):
             reason = f"{job.source}: {reason}"
         return {"source": job.source, "status": "failed", "reason": reason}
-    record = {"source": job.source, **record}
-    if record["status"] == "ok":
-        write_ply(job.ply, v, f)
-        atomic_write_text(job.record, json.dumps(record, indent=1))
-    else:
-        atomic_write_text(job.rejected, json.dumps(record, indent=1))
     return {"source": job.source, "status": record["status"], "record": record}
 
 
@@ -151,9 +151,11 @@ def _summary(outcomes: list[dict], failures: list[dict], skipped: int, elapsed: 
     }
 
 
-def _run_pool(todo: list[Job], options: dict, workers: int, bar) -> list[dict]:
+def _run_pool(todo: list[Job], options: dict, workers: int, bar, work=None) -> list[dict]:
     """Outcomes of `todo` on `workers` processes, at most `workers` in flight so a crashed worker
-    costs only the meshes it and its neighbours were processing (counted as failures)."""
+    costs only the meshes it and its neighbours were processing (counted as failures; a fresh pool
+    takes the rest). `work` (default `_process_job`) must be importable by name in a child."""
+    work = work or _process_job
     outcomes = []
     pending = list(reversed(todo))
     while pending:
@@ -164,7 +166,7 @@ def _run_pool(todo: list[Job], options: dict, workers: int, bar) -> list[dict]:
             while pending or running:
                 while pending and len(running) < workers and not broken:
                     job = pending.pop()
-                    running[pool.submit(_process_job, job, options)] = job
+                    running[pool.submit(work, job, options)] = job
                 if not running:
                     break
                 done, _ = wait(running, return_when=FIRST_COMPLETED)
@@ -176,6 +178,8 @@ def _run_pool(todo: list[Job], options: dict, workers: int, bar) -> list[dict]:
                         broken = True
                         outcomes.append({"source": job.source, "status": "failed",
                                          "reason": f"{job.source}: worker process died while processing it or a concurrent mesh"})
+                    except Exception as e:  # e.g. a result that could not be sent back
+                        outcomes.append({"source": job.source, "status": "failed", "reason": f"{job.source}: {type(e).__name__}: {e}"})
                     bar.update(1)
                     _log_outcome(outcomes[-1])
             if broken:

@@ -65,3 +65,10 @@ def surface_distance_hausdorff(a_vertices, a_faces, b_vertices, b_faces, samples
         dist = scene.compute_distance(o3d.core.Tensor(pts.astype(np.float32))).numpy()
         out = max(out, float(dist.max()))
     return out
+
+
+def crash_or_succeed(job, options):
+    """A stand-in worker for the pool test: kills its process on a job named *crash*."""
+    if "crash" in job.source:
+        os._exit(3)
+    return {"source": job.source, "status": "ok", "record": {"faces": 1}}

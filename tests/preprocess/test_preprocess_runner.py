@@ -116,3 +116,30 @@ def test_a_missing_input_is_a_usage_error(tmp_path, capsys):
     assert cli.main(["preprocess", str(tmp_path / "nope"), "--out", str(tmp_path / "out")]) == 2
     assert "neither a folder nor a list file" in capsys.readouterr().err
     assert cli.main(["preprocess", str(tmp_path), "--out", str(tmp_path / "o"), "--tokenizers", "nope"]) == 2
+
+
+class _Bar:
+    def __init__(self):
+        self.n = 0
+
+    def update(self, k):
+        self.n += k
+
+
+@pytest.mark.slow
+def test_a_dying_worker_costs_only_its_in_flight_meshes():
+    from preprocess_meshes import crash_or_succeed
+
+    from pixarmesh.preprocess.runner import Job, _run_pool
+
+    names = ["a", "b", "crash"] + [f"after{i}" for i in range(8)]
+    jobs = [Job(n, f"{n}.ply", f"{n}.json", f"{n}.rejected.json") for n in names]
+    bar = _Bar()
+    outcomes = _run_pool(jobs, {}, 2, bar, work=crash_or_succeed)
+    by_source = {o["source"]: o for o in outcomes}
+    assert sorted(by_source) == sorted(names) and bar.n == len(names)
+    assert by_source["crash"]["status"] == "failed" and "worker process died" in by_source["crash"]["reason"]
+    failed = [o for o in outcomes if o["status"] == "failed"]
+    assert len(failed) <= 2  # the crash and at most the one mesh running beside it
+    assert all("worker process died" in o["reason"] for o in failed)
+    assert all(by_source[n]["status"] == "ok" for n in names[-4:])  # long after the crash: a fresh pool
