@@ -38,6 +38,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("overrides", nargs="*", help="section.key=value overrides (values parsed as YAML)")
     p.set_defaults(func=_run_train)
 
+    p = sub.add_parser("eval", help="score prediction folders with the reference protocol; write metrics.json and the tables")
+    p.add_argument("--pred", nargs="+", required=True, help="prediction folder(s) of `pixarmesh infer` (first = main)")
+    p.add_argument("--baseline", nargs="*", default=[], help="prediction folder(s) of `pixarmesh baseline`")
+    p.add_argument("--data", required=True, help="dataset root (packed/, meta/)")
+    p.add_argument("--split", default="test", help="split the predictions were made on")
+    p.add_argument("--out", required=True, help="output folder: metrics.json, details.json, table.md, table.tex")
+    p.add_argument("--config", default=None, help="YAML config whose eval section sets the protocol (default: the paper's)")
+    p.add_argument("--device", default=None, help="torch device for the alignment (default: cpu)")
+    p.add_argument("overrides", nargs="*", help="eval.key=value overrides, e.g. eval.restarts=8")
+    p.set_defaults(func=_run_eval)
+
     p = sub.add_parser("demo", help="run the pipeline on the embedded toy world (what `make demo` runs)")
     p.add_argument("--out", default="runs/demo", help="output folder")
     p.set_defaults(func=_run_demo)
@@ -126,6 +137,28 @@ def _run_train(args: argparse.Namespace) -> int:
         print(f"stopped by {result.stopped_early} at step {result.step}; checkpoint saved in "
               f"{cfg.train.run_dir}/checkpoints (rerun the same command to resume)", file=sys.stderr)
         return EXIT_PREEMPTED
+    return 0
+
+
+def _run_eval(args: argparse.Namespace) -> int:
+    from pixarmesh.config import ConfigError, load_config
+
+    try:
+        cfg = load_config(args.config, args.overrides)  # no --config: the paper's protocol defaults
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    from pixarmesh.data.front3d import DataError
+    from pixarmesh.eval.report import run_eval
+
+    try:
+        metrics = run_eval(args.pred, args.data, args.out, cfg.eval, baseline_dirs=args.baseline,
+                           split=args.split, device=args.device)
+    except (DataError, FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(metrics["table"])
+    print(f"wrote {args.out}/metrics.json, table.md, table.tex")
     return 0
 
 

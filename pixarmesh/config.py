@@ -325,13 +325,16 @@ def config_from_dict(cls: type, data: dict, sources: Sources | None = None, _pre
     return obj
 
 
-def load_config(path: str | Path, overrides: list[str] | tuple[str, ...] = (), cls: type | None = None) -> Any:
-    """Load a config file (with its bases) plus overrides into the schema dataclass."""
+def load_config(path: str | Path | None, overrides: list[str] | tuple[str, ...] = (), cls: type | None = None) -> Any:
+    """Load a config file (with its bases) plus overrides into the schema dataclass.
+
+    With `path` None the schema defaults are the base.
+    """
     if cls is None:
         from pixarmesh.schema import Config
 
         cls = Config
-    raw, sources = load_yaml_layers(path)
+    raw, sources = load_yaml_layers(path) if path is not None else ({}, {})
     apply_overrides(raw, sources, list(overrides))
     return config_from_dict(cls, raw, sources)
 

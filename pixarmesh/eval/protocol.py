@@ -9,8 +9,8 @@ Scene level: compose the predicted objects and the GT objects into one mesh each
 pre-align the prediction by the cube root of the oriented-box volume ratio and by the centroids, fit a
 7-DoF alignment (`scene_steps`), then score CD, CD-S (prediction -> GT only) and F-score.
 
-A missing or failed prediction is scored, not dropped: it counts as a prediction collapsed to a single
-point at the GT's AABB centre (F-score 0, a finite CD that grows with the object's size). The
+A missing or failed prediction is scored, not dropped: F-score 0, and the CD of a prediction
+collapsed to a single point at the GT's AABB centre (finite, growing with the object's size). The
 reference instead leaves such objects out of its averages; `EvalConfig.skip_failed` reproduces that,
 and the tables say so when it is on.
 """
@@ -60,9 +60,12 @@ def _scores(pred: np.ndarray, gt: np.ndarray, cfg: EvalConfig, one_way: bool) ->
     return out
 
 
-def _collapsed(gt: np.ndarray) -> np.ndarray:
+def _failed(gt: np.ndarray, cfg: EvalConfig, one_way: bool) -> dict:
+    """Scores of a missing prediction: CD of a single point at the GT's AABB centre, F-score 0."""
     lo, hi = gt.min(axis=0), gt.max(axis=0)
-    return ((lo + hi) / 2)[None]  # (1, 3)
+    out = _scores(((lo + hi) / 2)[None], gt, cfg, one_way)
+    out.update(f_score=0.0, precision=0.0, recall=0.0, f_score_loose=0.0, failed=True)
+    return out
 
 
 def _settings(cfg: EvalConfig, steps: int, seed: int) -> AlignSettings:
@@ -73,7 +76,7 @@ def object_metrics(pred: Mesh | None, gt: Mesh, cfg: EvalConfig, seed: int = 0, 
     """CD / F-score of one predicted canonical mesh against its GT (None: a failed prediction)."""
     gt_pts = normalize_cloud(sample_surface(*gt, cfg.points_per_mesh, seed=cfg.seed + seed))
     if pred is None:
-        return {**_scores(_collapsed(gt_pts), gt_pts, cfg, one_way=False), "failed": True}
+        return _failed(gt_pts, cfg, one_way=False)
     pred_pts = normalize_cloud(sample_surface(*pred, cfg.points_per_mesh, seed=cfg.seed + seed + 1))
     rng = np.random.default_rng([cfg.seed, seed])
     k = min(cfg.fit_points, cfg.points_per_mesh)
@@ -97,7 +100,7 @@ def scene_metrics(pred: list[Mesh], gt: list[Mesh], cfg: EvalConfig, seed: int =
     gt_pts = sample_surface(*_compose(gt), cfg.points_per_mesh, seed=cfg.seed + seed)
     pred = [m for m in pred if m is not None and len(m[1])]
     if not pred:
-        return {**_scores(_collapsed(gt_pts), gt_pts, cfg, one_way=True), "failed": True}
+        return _failed(gt_pts, cfg, one_way=True)
     pred_pts = sample_surface(*_compose(pred), cfg.points_per_mesh, seed=cfg.seed + seed + 1)
     scale = (oriented_box_volume(gt_pts) / oriented_box_volume(pred_pts)) ** (1 / 3)
     pre = (pred_pts - pred_pts.mean(axis=0)) * scale + gt_pts.mean(axis=0)

@@ -1,0 +1,163 @@
+"""Score a prediction folder against the ground truth of a packed dataset (the reference protocol).
+
+Per image of the object subset (`meta/test_obj.jsonl`, else every image of the split): every GT
+object is scored at the object level against the prediction standing for it (same `inst_id`); a GT
+object without an ok prediction is a failure, scored as a collapsed prediction (see
+`protocol.py`) and counted against coverage. Per image of the scene subset (`meta/test_scene.jsonl`,
+else every image): the composed scene (every ok prediction, placed in the gravity frame) against the
+GT scene (every GT object placed by `wrd2cam_rect @ transform`): CD, CD-S, F-score; layout box IoU
+with Hungarian matching; faces and vertices per scene; seconds per scene.
+
+`EvalConfig.skip_failed` reproduces the reference's rule of dropping failed objects from the
+averages; the result then says so (`protocol.skip_failed`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+
+import numpy as np
+
+from pixarmesh.data.front3d import DataError, PackedReader
+from pixarmesh.data.schema import is_object_class
+from pixarmesh.eval.layout import scene_layout_iou
+from pixarmesh.eval.predictions import ImagePrediction, PredictionSet, read_predictions
+from pixarmesh.eval.protocol import object_metrics, scene_metrics
+from pixarmesh.geometry.boxes import aabb_corners, transform_points
+from pixarmesh.schema import EvalConfig
+
+__all__ = ["evaluate_predictions", "GTObject"]
+
+
+@dataclasses.dataclass
+class GTObject:
+    inst_id: int
+    class_id: int
+    local: tuple[np.ndarray, np.ndarray]  # (vertices (V, 3), faces (F, 3)) in the object's local frame
+    to_gravity: np.ndarray  # (4, 4) local -> gravity frame
+    bounds: np.ndarray  # (2, 3) local AABB
+
+    def placed(self) -> tuple[np.ndarray, np.ndarray]:
+        return transform_points(self.to_gravity, self.local[0]), self.local[1]
+
+    def corners(self) -> np.ndarray:
+        return transform_points(self.to_gravity, aabb_corners(*self.bounds))
+
+
+def _gt_objects(reader: PackedReader, split: str, uid: str) -> list[GTObject]:
+    rec = reader.record(split, reader.index_of(split, uid), with_meshes=True)
+    out = []
+    for o in rec.objects:
+        cls = rec.object_class(o.inst_id)
+        if not is_object_class(cls):
+            continue
+        out.append(GTObject(o.inst_id, int(cls), (o.vertices, o.faces), rec.wrd2cam_rect @ o.transform, o.bounds))
+    return out
+
+
+def _subset(reader: PackedReader, split: str, name: str) -> list[str]:
+    uids = reader.object_table(split)["uid"]
+    try:
+        wanted = [s["image_id"] for s in reader.eval_subset(name)]
+    except DataError:
+        return list(uids)
+    missing = [u for u in wanted if u not in uids]
+    if missing:
+        raise DataError(f"{reader.root}/meta/{name}.jsonl: {len(missing)} image(s) not in split {split!r}, "
+                        f"e.g. {missing[0]!r}")
+    return wanted
+
+
+def _mean(rows: list[dict], key: str) -> float | None:
+    vals = [r[key] for r in rows if r.get(key) is not None and np.isfinite(r[key])]
+    return float(np.mean(vals)) if vals else None
+
+
+def _match(pred: ImagePrediction | None) -> dict[int, object]:
+    """inst_id -> the first ok predicted object standing for it."""
+    out = {}
+    for o in (pred.objects if pred else []):
+        if o.ok and o.inst_id is not None and o.inst_id not in out:
+            out[o.inst_id] = o
+    return out
+
+
+def evaluate_predictions(predictions: str | Path | PredictionSet, data_root: str | Path, cfg: EvalConfig,
+                         split: str = "test", device=None, progress: bool = False) -> dict:
+    """Metrics of one prediction folder (see the module docstring); plain JSON-ready dict."""
+    preds = predictions if isinstance(predictions, PredictionSet) else read_predictions(predictions)
+    reader = PackedReader(data_root)
+    obj_uids = _subset(reader, split, f"{split}_obj")
+    scene_uids = _subset(reader, split, f"{split}_scene")
+    t0 = time.perf_counter()
+    object_rows, scene_rows, failures = [], [], {}
+    gt_total = gt_covered = 0
+    uids = list(dict.fromkeys(obj_uids + scene_uids))
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(uids), desc=f"eval {preds.root.name}", unit="image")
+    for n, uid in enumerate(uids):
+        gt = _gt_objects(reader, split, uid)
+        pred = preds.images.get(uid)
+        matched = _match(pred)
+        gt_total += len(gt)
+        gt_covered += sum(g.inst_id in matched for g in gt)
+        if pred is None:
+            why = "prediction unreadable" if uid in preds.unreadable else "image not predicted"
+            failures[why] = failures.get(why, 0) + len(gt)
+        else:
+            for o in pred.objects:
+                if not o.ok:
+                    failures[o.error] = failures.get(o.error, 0) + 1
+        if uid in obj_uids:
+            for k, g in enumerate(gt):
+                p = matched.get(g.inst_id)
+                row = object_metrics(None if p is None else (p.vertices, p.faces), g.local, cfg,
+                                     seed=1000 * n + k, device=device)
+                object_rows.append({"uid": uid, "inst_id": g.inst_id, "class_id": g.class_id, **row})
+        if uid in scene_uids and gt:
+            placed = [(pred.placed(o), o.faces) for o in pred.objects if o.ok] if pred else []
+            row = scene_metrics(placed, [g.placed() for g in gt], cfg, seed=n, device=device)
+            ok = [o for o in pred.objects if o.ok] if pred else []
+            pred_corners = np.stack([pred.corners_gravity(o) for o in ok]) if ok else np.zeros((0, 8, 3))
+            row["box_iou"] = scene_layout_iou(pred_corners, np.stack([g.corners() for g in gt]))
+            row["faces"] = int(sum(len(o.faces) for o in ok))
+            row["vertices"] = int(sum(len(o.vertices) for o in ok))
+            row["seconds"] = pred.seconds if pred else None
+            scene_rows.append({"uid": uid, **row})
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+
+    scored_objects = [r for r in object_rows if not (cfg.skip_failed and r["failed"])]
+    scored_scenes = [r for r in scene_rows if not (cfg.skip_failed and r["failed"])]
+    return {
+        "method": preds.method,
+        "inputs": preds.inputs,
+        "predictions": str(preds.root),
+        "object": {"cd": _mean(scored_objects, "cd"), "f_score": _mean(scored_objects, "f_score"),
+                   "f_score_loose": _mean(scored_objects, "f_score_loose"), "count": len(scored_objects),
+                   "failed": sum(r["failed"] for r in object_rows)},
+        "scene": {"cd": _mean(scored_scenes, "cd"), "cd_s": _mean(scored_scenes, "cd_s"),
+                  "f_score": _mean(scored_scenes, "f_score"), "f_score_loose": _mean(scored_scenes, "f_score_loose"),
+                  "count": len(scored_scenes), "failed": sum(r["failed"] for r in scene_rows)},
+        "layout": {"box_iou": _mean(scene_rows, "box_iou")},
+        "coverage": gt_covered / gt_total if gt_total else None,
+        "objects_expected": gt_total,
+        "objects_predicted": gt_covered,
+        "failures": failures,
+        "unreadable_images": preds.unreadable,
+        "faces_per_scene": _mean(scene_rows, "faces"),
+        "vertices_per_scene": _mean(scene_rows, "vertices"),
+        "seconds_per_scene": _mean(scene_rows, "seconds"),
+        "protocol": {**dataclasses.asdict(cfg), "split": split, "object_images": len(obj_uids),
+                     "scene_images": len(scene_uids)},
+        "eval_seconds": time.perf_counter() - t0,
+        "per_object": object_rows,
+        "per_scene": scene_rows,
+    }

@@ -1,0 +1,46 @@
+"""`pixarmesh eval`: score prediction folders and write metrics.json, a markdown and a LaTeX table.
+
+`metrics.json` holds, at the top level, the metrics of the first prediction folder (`object`, `scene`,
+`layout`, `coverage`, `faces_per_scene`, `vertices_per_scene`, `seconds_per_scene`, `inputs`,
+`protocol`), under `baseline` those of the baseline folder with the same inputs (if any), and under
+`runs` every folder's metrics; per-object and per-scene rows go to `details.json`.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from pixarmesh.eval.evaluate import evaluate_predictions
+from pixarmesh.eval.tables import latex_main_table, markdown_tables
+from pixarmesh.io import atomic_write_text
+from pixarmesh.schema import EvalConfig
+
+__all__ = ["run_eval", "summary_of"]
+
+_DETAIL_KEYS = ("per_object", "per_scene")
+
+
+def summary_of(run: dict) -> dict:
+    return {k: v for k, v in run.items() if k not in _DETAIL_KEYS}
+
+
+def run_eval(pred_dirs: list[str | Path], data_root: str | Path, out: str | Path, cfg: EvalConfig,
+             baseline_dirs: list[str | Path] = (), split: str = "test", device=None, progress: bool = True) -> dict:
+    """Evaluate every folder, write the reports under `out`, return the metrics.json content."""
+    if not pred_dirs:
+        raise ValueError("need at least one prediction folder")
+    out = Path(out)
+    runs = [evaluate_predictions(d, data_root, cfg, split=split, device=device, progress=progress)
+            for d in [*pred_dirs, *baseline_dirs]]
+    main = summary_of(runs[0])
+    baselines = [summary_of(r) for r in runs[len(pred_dirs):]]
+    same = [b for b in baselines if b["inputs"] == main["inputs"]] or baselines
+    metrics = {**main, **({"baseline": same[0]} if same else {}), "runs": [summary_of(r) for r in runs]}
+    atomic_write_text(out / "metrics.json", json.dumps(metrics, indent=2))
+    atomic_write_text(out / "details.json", json.dumps(
+        [{"predictions": r["predictions"], **{k: r[k] for k in _DETAIL_KEYS}} for r in runs], indent=1))
+    table = markdown_tables([summary_of(r) for r in runs])
+    atomic_write_text(out / "table.md", table)
+    atomic_write_text(out / "table.tex", latex_main_table([summary_of(r) for r in runs]))
+    return {**metrics, "table": table}

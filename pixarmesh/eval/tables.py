@@ -1,0 +1,71 @@
+"""The paper's tables from evaluation results: markdown for the terminal and README, LaTeX for papers.
+
+Table 1 (main): scene CD, CD-S, F-score and object CD, F-score, CD shown x10^3. Beside it the
+layout (box IoU %), face-count (|F|, |V| per scene), runtime (seconds per scene) and, when runs with
+different GT inputs are given, the error-analysis rows (which inputs were ground truth). The protocol
+line under each table says which settings produced the numbers (a CPU run may use fewer points and
+restarts than the paper's), and whether failed objects were dropped from the averages.
+"""
+
+from __future__ import annotations
+
+__all__ = ["run_label", "markdown_tables", "latex_main_table", "protocol_line"]
+
+
+def _f(value, scale: float = 1.0, digits: int = 2) -> str:
+    return "—" if value is None else f"{value * scale:.{digits}f}"
+
+
+def run_label(run: dict) -> str:
+    """e.g. "PixARMesh (pred depth, pred masks)"."""
+    name = {"pixarmesh": "PixARMesh", "baseline": "Baseline (class means)"}.get(run.get("method"), run.get("method", "?"))
+    inputs = run.get("inputs") or {}
+    parts = [f"{'GT' if inputs.get(k) == 'gt' else 'pred'} {k}" for k in ("depth", "masks") if k in inputs]
+    if inputs.get("layout") == "gt":
+        parts.append("GT layout")
+    return f"{name} ({', '.join(parts)})" if parts else name
+
+
+def protocol_line(protocol: dict) -> str:
+    p = protocol
+    skip = "failed objects DROPPED from the averages (reference rule)" if p.get("skip_failed") else \
+        "failed objects scored, not dropped"
+    return (f"Protocol: {p['points_per_mesh']} points per mesh, alignment {p['restarts']} restarts x "
+            f"{p['object_steps']}/{p['scene_steps']} steps (object/scene) on {p['fit_points']} points, F-score at "
+            f"{p['f_threshold']} (squared distance); {p['object_images']} object / {p['scene_images']} scene images; {skip}.")
+
+
+def markdown_tables(runs: list[dict]) -> str:
+    lines = ["| Method | Scene CD (x10^3) ↓ | Scene CD-S (x10^3) ↓ | Scene F-Score (%) ↑ | Object CD (x10^3) ↓ | "
+             "Object F-Score (%) ↑ | Box IoU (%) ↑ | Coverage (%) | |F| / scene | |V| / scene | s / scene |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in runs:
+        s, o = r["scene"], r["object"]
+        lines.append(
+            f"| {run_label(r)} | {_f(s['cd'], 1e3)} | {_f(s['cd_s'], 1e3)} | {_f(s['f_score'])} | {_f(o['cd'], 1e3)} | "
+            f"{_f(o['f_score'])} | {_f(r['layout']['box_iou'], 100)} | {_f(r['coverage'], 100, 1)} | "
+            f"{_f(r['faces_per_scene'], 1, 0)} | {_f(r['vertices_per_scene'], 1, 0)} | {_f(r['seconds_per_scene'], 1, 1)} |")
+    if runs:
+        lines += ["", protocol_line(runs[0]["protocol"])]
+    return "\n".join(lines) + "\n"
+
+
+def latex_main_table(runs: list[dict]) -> str:
+    """Table 1 of the paper: scene-level CD, CD-S, F-Score | object-level CD, F-Score (CD x10^3)."""
+    rows = []
+    for r in runs:
+        s, o = r["scene"], r["object"]
+        label = run_label(r).replace("%", r"\%")
+        rows.append(f"{label} & {_f(s['cd'], 1e3, 1)} & {_f(s['cd_s'], 1e3, 1)} & {_f(s['f_score'])} & "
+                    f"{_f(o['cd'], 1e3)} & {_f(o['f_score'])} \\\\")
+    protocol = protocol_line(runs[0]["protocol"]) if runs else ""
+    return "\n".join([
+        r"\begin{table*}[!ht]", r"\centering", r"\begin{tabular}{lccccc}", r"\toprule",
+        r"\multirow{2}{*}{\textbf{Method}} & \multicolumn{3}{c}{\textbf{Scene-level}} & "
+        r"\multicolumn{2}{c}{\textbf{Object-level}} \\",
+        r"\cmidrule(lr){2-4} \cmidrule(lr){5-6}",
+        r"& \textbf{CD ($\times 10^{-3}$, $\downarrow$)} & \textbf{CD-S ($\times 10^{-3}$, $\downarrow$)} & "
+        r"\textbf{F-Score ($\%$, $\uparrow$)} & \textbf{CD ($\times 10^{-3}$, $\downarrow$)} & "
+        r"\textbf{F-Score ($\%$, $\uparrow$)} \\",
+        r"\midrule", *rows, r"\bottomrule", r"\end{tabular}",
+        rf"\caption{{{protocol}}}", r"\label{tab:quantitative}", r"\end{table*}", ""])

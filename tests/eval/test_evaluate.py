@@ -1,0 +1,121 @@
+"""`pixarmesh eval` on hand-built predictions: perfect ones score perfectly, failures are counted."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from pixarmesh.data.augment import SceneTransform
+from pixarmesh.data.front3d import PackedReader
+from pixarmesh.data.schema import CLASS_NAMES, is_object_class
+from pixarmesh.eval.evaluate import evaluate_predictions
+from pixarmesh.geometry.boxes import aabb_corners, transform_points
+from pixarmesh.geometry.mesh import normalize_to_unit_cube
+from pixarmesh.schema import EvalConfig
+
+REPO = Path(__file__).resolve().parents[2]
+SMALL = EvalConfig(points_per_mesh=600, fit_points=300, restarts=4, object_steps=30, scene_steps=40)
+
+
+def write_perfect_predictions(root: Path, out: Path, fail: set[int] = frozenset(), skip_uids=()) -> list:
+    """Predictions that are the GT itself (canonical mesh + exact placement); `fail` inst_ids failed."""
+    reader = PackedReader(root)
+    st = SceneTransform(np.array([0.1, -0.2, 1.5]), 0.4, 0.3)  # any normalization: eval inverts it
+    written = []
+    for row, uid in enumerate(reader.object_table("test")["uid"]):
+        if uid in skip_uids:
+            continue
+        rec = reader.record("test", row, with_meshes=True)
+        objects = []
+        for k, o in enumerate(o for o in rec.objects if is_object_class(rec.object_class(o.inst_id))):
+            cls = rec.object_class(o.inst_id)
+            name = f"objects/{k:03d}_{CLASS_NAMES[cls]}.ply"
+            entry = {"index": k, "inst_id": o.inst_id, "class_id": cls, "class_name": CLASS_NAMES[cls],
+                     "faces": len(o.faces), "vertices": len(o.vertices), "tokens": 0}
+            if o.inst_id in fail:
+                objects.append({**entry, "status": "failed", "error": "hit the token cap", "corners": None,
+                                "transform": None, "mesh": None})
+                continue
+            canon, centre, scale = normalize_to_unit_cube(o.vertices)
+            to_local = np.eye(4)
+            to_local[:3, :3] /= scale
+            to_local[:3, 3] = centre
+            t = st.matrix() @ rec.wrd2cam_rect @ o.transform @ to_local  # canonical -> normalized
+            lo, hi = canon.min(0), canon.max(0)
+            (out / uid / "objects").mkdir(parents=True, exist_ok=True)
+            trimesh.Trimesh(canon, o.faces, process=False).export(out / uid / name)
+            objects.append({**entry, "status": "ok", "error": None, "mesh": name, "transform": t.tolist(),
+                            "corners": transform_points(t, aabb_corners(lo, hi)).tolist()})
+        pred = {"uid": uid, "split": "test", "inputs": {"depth": "gt", "masks": "gt", "layout": "pred"},
+                "method": "pixarmesh", "checkpoint": "hand-made", "seconds": 1.5,
+                "normalization": {"centre": st.centre.tolist(), "scale": st.scale, "yaw": st.yaw},
+                "objects": objects}
+        (out / uid).mkdir(parents=True, exist_ok=True)
+        (out / uid / "prediction.json").write_text(json.dumps(pred))
+        written.append((uid, objects))
+    return written
+
+
+def test_perfect_predictions_score_perfectly(toy_world, tmp_path):
+    written = write_perfect_predictions(toy_world, tmp_path / "pred")
+    n = sum(len(o) for _, o in written)
+    res = evaluate_predictions(tmp_path / "pred", toy_world, SMALL)
+    assert res["coverage"] == 1.0 and res["objects_expected"] == n and res["failures"] == {}
+    assert res["layout"]["box_iou"] == pytest.approx(1.0, abs=1e-6)
+    assert res["object"]["failed"] == 0 and res["object"]["count"] == n
+    assert res["object"]["cd"] < 5e-3 and res["object"]["f_score"] > 70  # only sampling noise is left
+    # a room spans metres: at 600 points the scene floor is ~6e-3 (2000 points: 2.4e-3, F 84)
+    assert res["scene"]["cd"] < 1e-2 and res["scene"]["f_score_loose"] == 100.0
+    assert res["faces_per_scene"] == sum(o["faces"] for o in written[0][1])
+    assert res["seconds_per_scene"] == 1.5
+
+
+def test_failures_are_counted_and_scored_unless_skip_rule(toy_world, tmp_path):
+    written = write_perfect_predictions(toy_world, tmp_path / "good")
+    victim = written[0][1][0]["inst_id"]
+    write_perfect_predictions(toy_world, tmp_path / "bad", fail={victim})
+    good = evaluate_predictions(tmp_path / "good", toy_world, SMALL)
+    bad = evaluate_predictions(tmp_path / "bad", toy_world, SMALL)
+    n = good["objects_expected"]
+    assert bad["coverage"] == pytest.approx((n - 1) / n)
+    assert bad["failures"] == {"hit the token cap": 1}
+    assert bad["object"]["failed"] == 1 and bad["object"]["count"] == n
+    assert bad["object"]["f_score"] < good["object"]["f_score"]
+    assert bad["layout"]["box_iou"] < good["layout"]["box_iou"]
+    skip = evaluate_predictions(tmp_path / "bad", toy_world, EvalConfig(**{**SMALL.__dict__, "skip_failed": True}))
+    assert skip["object"]["count"] == n - 1 and skip["protocol"]["skip_failed"] is True
+    kept = [r["f_score"] for r in good["per_object"] if r["inst_id"] != victim]
+    assert skip["object"]["f_score"] == pytest.approx(np.mean(kept))
+
+
+def test_missing_image_counts_every_object(toy_world, tmp_path):
+    (tmp_path / "empty").mkdir()
+    res = evaluate_predictions(tmp_path / "empty", toy_world, SMALL)
+    assert res["coverage"] == 0.0 and res["failures"]["image not predicted"] == res["objects_expected"] > 0
+    assert res["object"]["f_score"] == 0.0 and res["scene"]["f_score"] == 0.0
+
+
+def test_cli_writes_metrics_and_tables(toy_world, tmp_path):
+    write_perfect_predictions(toy_world, tmp_path / "pred")
+    r = subprocess.run([sys.executable, "-m", "pixarmesh", "eval", "--pred", str(tmp_path / "pred"),
+                        "--baseline", str(tmp_path / "pred"), "--data", str(toy_world), "--out", str(tmp_path / "ev"),
+                        "eval.points_per_mesh=600", "eval.fit_points=300", "eval.restarts=4",
+                        "eval.object_steps=20", "eval.scene_steps=20"],
+                       capture_output=True, text=True, cwd=REPO)
+    assert r.returncode == 0, r.stderr
+    m = json.loads((tmp_path / "ev" / "metrics.json").read_text())
+    for key in ("object", "scene", "layout", "coverage", "faces_per_scene", "seconds_per_scene", "baseline"):
+        assert key in m
+    assert m["protocol"]["points_per_mesh"] == 600
+    assert "\\begin{tabular}" in (tmp_path / "ev" / "table.tex").read_text()
+    assert "Protocol: 600 points per mesh" in r.stdout
+    bad = subprocess.run([sys.executable, "-m", "pixarmesh", "eval", "--pred", str(tmp_path / "pred"), "--data",
+                          str(toy_world), "--out", str(tmp_path / "ev2"), "eval.restartz=3"],
+                         capture_output=True, text=True, cwd=REPO)
+    assert bad.returncode == 2 and "did you mean restarts?" in bad.stderr
