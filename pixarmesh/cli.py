@@ -59,6 +59,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="random seed (same seed, same arrays)")
     p.add_argument("--height", type=int, default=484, help="image height in pixels")
     p.add_argument("--width", type=int, default=648, help="image width in pixels")
+    p.add_argument("--models-per-class", type=int, default=None,
+                   help="furniture models per class shared by all rooms (default: max(2, ceil(scenes / 4)))")
     p.set_defaults(func=_run_make_toy_data)
 
     p = sub.add_parser("preprocess", help="high-poly meshes -> artist-compatible meshes + records (merge, planar + quadric decimation, Hausdorff selection)")
@@ -174,7 +176,8 @@ def _run_make_toy_data(args: argparse.Namespace) -> int:
     from pixarmesh.data.toy import generate_toy_world
 
     try:
-        summary = generate_toy_world(args.out, args.scenes, args.seed, args.height, args.width)
+        summary = generate_toy_world(args.out, args.scenes, args.seed, args.height, args.width,
+                                     models_per_class=args.models_per_class)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

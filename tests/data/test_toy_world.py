@@ -9,7 +9,7 @@ import pytest
 
 from pixarmesh.data.front3d import DataError, PackedReader, read_ply
 from pixarmesh.data.schema import DEPTH_STEP, PRED_DEPTH_MAX, decode_panoptic, encode_panoptic, panoptic_id
-from pixarmesh.data.toy.writer import _scene_row, make_catalog, split_of_scenes
+from pixarmesh.data.toy.writer import _scene_row, generate_toy_world, make_catalog, split_of_scenes
 from pixarmesh.geometry.boxes import transform_points
 from pixarmesh.geometry.camera import depth_to_gravity, object_to_gravity
 from tests.conftest import TOY_HEIGHT, TOY_SCENES, TOY_SEED, TOY_WIDTH
@@ -240,3 +240,12 @@ def test_catalog_has_every_class_low_and_high_poly():
             lo, hi = e.vertices.min(0), e.vertices.max(0)
             assert abs(lo[1]) < 1e-9 and np.allclose((lo + hi)[[0, 2]], 0)  # on the floor, centred
             assert trimesh.Trimesh(e.vertices, e.faces, process=False).volume > 0  # outward faces
+
+
+def test_models_per_class_sets_the_shared_catalogue(tmp_path):
+    summary = generate_toy_world(tmp_path / "w", 4, seed=3, height=24, width=32, models_per_class=1)
+    assert summary["models"] == len(make_catalog(3, 4, 1)) == 11 and summary["models_per_class"] == 1
+    assert sorted(p.name for p in (tmp_path / "w" / "meshes").iterdir()) == sorted(
+        f"{e.model_id}.ply" for entries in make_catalog(3, 4, 1).values() for e in entries)
+    with pytest.raises(ValueError, match="models_per_class"):
+        make_catalog(0, 4, 0)

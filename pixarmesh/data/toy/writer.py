@@ -51,9 +51,15 @@ _PALETTE = {1: (0.55, 0.35, 0.2), 2: (0.8, 0.75, 0.65), 3: (0.6, 0.4, 0.25), 4: 
 HIGH_POLY_FRACTION = 0.25
 
 
-def make_catalog(seed: int, scenes: int) -> dict[int, list[CatalogEntry]]:
-    """Furniture models shared by all rooms: max(2, ceil(scenes / 4)) per class, a quarter high-poly."""
-    per_class = max(2, math.ceil(scenes / 4))
+def make_catalog(seed: int, scenes: int, models_per_class: int | None = None) -> dict[int, list[CatalogEntry]]:
+    """Furniture models shared by all rooms, a quarter high-poly.
+
+    `models_per_class` defaults to max(2, ceil(scenes / 4)); a small catalogue makes each model recur
+    in many rooms, as 3D-FUTURE models do across 3D-FRONT scenes.
+    """
+    per_class = models_per_class if models_per_class is not None else max(2, math.ceil(scenes / 4))
+    if per_class < 1:
+        raise ValueError(f"models_per_class must be >= 1, got {per_class}")
     catalog = {}
     for cid in sorted(FURNITURE_CLASSES):
         entries = []
@@ -137,7 +143,7 @@ def _scene_row(seed: int, s: int, catalog, height: int, width: int, num_objects,
 
 
 def generate_toy_world(out: str | Path, scenes: int, seed: int = 0, height: int = 484, width: int = 648,
-                       num_objects: tuple[int, int] = (3, 8)) -> dict:
+                       num_objects: tuple[int, int] = (3, 8), models_per_class: int | None = None) -> dict:
     """Write a toy world with `scenes` rooms (one image each) to `out`; returns the summary dict."""
     import datasets
     from datasets import Dataset, DatasetDict
@@ -148,7 +154,7 @@ def generate_toy_world(out: str | Path, scenes: int, seed: int = 0, height: int 
     if height < 8 or width < 8:
         raise ValueError(f"image size {height}x{width} is too small (at least 8x8)")
     t0 = time.perf_counter()
-    catalog = make_catalog(seed, scenes)
+    catalog = make_catalog(seed, scenes, models_per_class)
     with atomic_dir(out) as tmp:
         for entries in catalog.values():
             for e in entries:
@@ -168,7 +174,7 @@ def generate_toy_world(out: str | Path, scenes: int, seed: int = 0, height: int 
         atomic_write_text(tmp / "meta" / "test_obj.jsonl", lines)
         atomic_write_text(tmp / "meta" / "test_scene.jsonl", lines)
         summary = {
-            "seed": seed, "scenes": scenes, "height": height, "width": width,
+            "seed": seed, "scenes": scenes, "height": height, "width": width, "models_per_class": len(catalog[1]),
             "splits": {k: len(v) for k, v in rows.items()},
             "models": sum(len(v) for v in catalog.values()),
             "objects": sum(len(r["objects"]["inst_ids"]) for v in rows.values() for r in v),
