@@ -64,13 +64,17 @@ def _choose(logits: torch.Tensor, s: SamplingConfig, gen: torch.Generator | None
 @torch.no_grad()
 def generate_tokens(decoder: Decoder, cond: torch.Tensor, bos_id: int, grammar=None,
                     sampling: SamplingConfig | None = None, stop_state: int | None = None,
-                    num_faces: torch.Tensor | None = None, stop_ids: tuple[int, ...] = ()) -> list[dict]:
+                    num_faces: torch.Tensor | None = None, stop_ids: tuple[int, ...] = (),
+                    prefix: torch.Tensor | None = None) -> list[dict]:
     """Generate one sequence per row of `cond` (B, L, D).
 
     `grammar`: a `TokenGrammar` constraining every step (None = unconstrained, for benchmarks).
     A row finishes when its grammar state accepts, when it reaches `stop_state` (stage 1: pass
     ``grammar.mesh_start``), or (unconstrained) when it emits one of `stop_ids`. Returns, per row,
     ``{"tokens": (T,) int64 numpy with the leading <bos>, "finished": bool}``.
+
+    `prefix` (B, P) int64, starting with <bos>: tokens forced before sampling starts (teacher forcing,
+    e.g. `<bos> pose <sep>` for a given layout); they count toward the `max_new_tokens` cap.
     """
     s = sampling or SamplingConfig()
     device = cond.device
@@ -89,23 +93,29 @@ def generate_tokens(decoder: Decoder, cond: torch.Tensor, bos_id: int, grammar=N
     stop = torch.tensor(list(stop_ids), dtype=torch.long, device=device)
 
     cap = s.max_new_tokens
+    if prefix is None:
+        prefix = torch.full((b, 1), bos_id, dtype=torch.long, device=device)
+    prefix = prefix.to(device=device, dtype=torch.long)  # (B, P)
+    p = prefix.shape[1]
+    if prefix.shape[0] != b or p < 1 or p > cap + 1:
+        raise ValueError(f"prefix must be (B={b}, 1..{cap + 1}) tokens, got {tuple(prefix.shape)}")
     out = torch.full((b, cap + 1), -1, dtype=torch.long, device=device)  # per original row
-    out[:, 0] = bos_id
-    length = torch.ones(b, dtype=torch.long, device=device)
+    out[:, :p] = prefix
+    length = torch.full((b,), p, dtype=torch.long, device=device)
     finished = torch.zeros(b, dtype=torch.bool, device=device)
     rows = torch.arange(b, device=device)  # original index of each live row
     if grammar is not None:
-        state = next_state[state, bos_id]
-    bos = torch.full((b,), bos_id, dtype=torch.long, device=device)
+        for j in range(p):
+            state = next_state[state, prefix[:, j]]
 
-    seq = bos[:, None]  # (B_live, t) only used without the cache
+    seq = prefix  # (B_live, t) only used without the cache
     faces = num_faces
     if s.use_cache:
         logits, cache = decoder.prefill(seq, cond, capacity_tokens=cap + 1, num_faces=faces)
     else:
         logits = decoder(seq, cond, num_faces=faces)[0][:, -1]
 
-    for step in range(1, cap + 1):
+    for step in range(p, cap + 1):
         logits = logits.float()
         if grammar is not None:
             logits = logits.masked_fill(~allowed[state], float("-inf"))
@@ -155,10 +165,12 @@ class GeneratedObject:
 
 @torch.no_grad()
 def generate_objects(model, batch: dict, tokenizer, sampling: SamplingConfig | None = None,
-                     stage1: bool = False, num_faces: torch.Tensor | None = None) -> list[GeneratedObject]:
+                     stage1: bool = False, num_faces: torch.Tensor | None = None,
+                     prefix: torch.Tensor | None = None) -> list[GeneratedObject]:
     """Encode `batch` and generate every object in one constrained batch; decode pose and mesh.
 
     Face count is unknown at inference: the default `num_faces=None` uses embedding index 0.
+    `prefix` (B, P): forced leading tokens (e.g. `<bos> pose <sep>` of a given layout), see `generate_tokens`.
     """
     s = sampling or SamplingConfig()
     was_training = model.training
@@ -167,7 +179,7 @@ def generate_objects(model, batch: dict, tokenizer, sampling: SamplingConfig | N
         cond = model.encode(batch)
         g = tokenizer.grammar()
         rows = generate_tokens(model.decoder, cond, tokenizer.bos_id, g, s,
-                               stop_state=g.mesh_start if stage1 else None, num_faces=num_faces)
+                               stop_state=g.mesh_start if stage1 else None, num_faces=num_faces, prefix=prefix)
     finally:
         model.train(was_training)
     results = []
