@@ -72,14 +72,14 @@ def planar_decimate(
     sit off a plane or line and still count as on it; `min_area` is the smallest face area a collapse
     may create. Unreferenced vertices are dropped; the output keeps the input's vertex order.
     """
-    v = np.asarray(vertices, dtype=np.float64)  # (V, 3)
-    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)  # (F, 3)
+    v = np.ascontiguousarray(vertices, dtype=np.float64)  # (V, 3); contiguous: one compiled signature
+    f = np.ascontiguousarray(np.asarray(faces, dtype=np.int64).reshape(-1, 3))  # (F, 3)
     if len(f) == 0:
         return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
     candidates = _candidates(v, f, dist_tol)
     if len(candidates) == 0:
         return _compact(v, f)
-    out, alive = collapse_flat(v, f, candidates.astype(np.int64), float(dist_tol), 2.0 * float(min_area))
+    out, alive = collapse_flat(v, f, np.ascontiguousarray(candidates, np.int64), float(dist_tol), 2.0 * float(min_area))
     return _compact(v, out[alive])
 
 
