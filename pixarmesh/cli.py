@@ -82,7 +82,35 @@ def build_parser() -> argparse.ArgumentParser:
     _add_perception_args(p)
     p.add_argument("--overwrite", action="store_true", help="redo images a previous run into --out finished")
     p.set_defaults(func=_run_perceive)
+
+    p = sub.add_parser("infer", help="reconstruct every image of a split: per-object PLYs, scene GLBs, preview PNG, prediction.json")
+    p.add_argument("--checkpoint", required=True, help="run dir, checkpoints/ folder, step folder or model.safetensors")
+    _add_inference_args(p)
+    p.add_argument("--layout", choices=("pred", "gt"), default="pred", help="gt: pose tokens forced to the GT boxes, only meshes generated")
+    p.add_argument("--temperature", type=float, default=0.0, help="sampling temperature (0 = greedy)")
+    p.add_argument("--top-k", type=int, default=0, help="top-k filtering (0 = off)")
+    p.add_argument("--top-p", type=float, default=1.0, help="nucleus filtering (1 = off)")
+    p.add_argument("--seed", type=int, default=0, help="sampling seed")
+    p.add_argument("--max-new-tokens", type=int, default=None, help="token cap per object after <bos> (default model.max_seq_len - 1)")
+    p.add_argument("--device", default=None, help="torch device (default: cuda when available, else cpu)")
+    p.add_argument("--gt-face-counts", action="store_true", help="oracle/debug: condition on the GT face counts instead of 0 = unknown")
+    p.set_defaults(func=_run_infer)
+
+    p = sub.add_parser("baseline", help="reference baseline: class mean box at the observed centroid holding the class medoid mesh")
+    _add_inference_args(p)
+    p.add_argument("--train-split", default=None, help="split the class statistics come from (default data.train_split)")
+    p.add_argument("--max-candidates", type=int, default=32, help="most meshes per class the medoid is chosen among")
+    p.set_defaults(func=_run_baseline)
     return parser
+
+
+def _add_inference_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", required=True, help="dataset root (packed/, processed/, meta/, pred/)")
+    p.add_argument("--split", default="test", help="split to reconstruct")
+    p.add_argument("--subset", default=None, help="subset file of image ids, e.g. meta/test_scene.jsonl (relative to --data or a path)")
+    p.add_argument("--out", required=True, help="output folder: {uid}/prediction.json + meshes, summary.json (resumable)")
+    p.add_argument("--depth", choices=("gt", "pred"), default="gt", help="depth input")
+    p.add_argument("--masks", choices=("gt", "pred"), default="gt", help="instance masks input")
 
 
 def _add_perception_args(p: argparse.ArgumentParser) -> None:
@@ -246,6 +274,45 @@ def _run_perceive(args: argparse.Namespace) -> int:
         return 2
     brief = {k: summary[k] for k in ("total", "ok", "failed", "skipped", "no_floor", "objects")}
     print(json.dumps({**brief, "summary": f"{args.out}/summary.json"}))
+    return 0
+
+
+def _print_inference_summary(summary: dict, out: str) -> None:
+    import json
+
+    brief = {"images": {k: v for k, v in summary["images"].items() if k != "failed_reasons"},
+             "objects": {k: summary["objects"][k] for k in ("total", "ok", "failed")},
+             "coverage": summary["coverage"], "seconds_per_image": summary["seconds_per_image"],
+             "summary": f"{out}/summary.json"}
+    print(json.dumps(brief))
+
+
+def _run_infer(args: argparse.Namespace) -> int:
+    from pixarmesh.data.front3d import DataError
+    from pixarmesh.infer.commands import infer
+
+    try:
+        summary = infer(args.checkpoint, args.data, args.out, args.split, args.subset, args.depth, args.masks,
+                        args.layout, args.temperature, args.top_k, args.top_p, args.seed, args.max_new_tokens,
+                        args.device, args.gt_face_counts)
+    except (DataError, FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    _print_inference_summary(summary, args.out)
+    return 0
+
+
+def _run_baseline(args: argparse.Namespace) -> int:
+    from pixarmesh.data.front3d import DataError
+    from pixarmesh.infer.commands import baseline
+
+    try:
+        summary = baseline(args.data, args.out, args.split, args.subset, args.depth, args.masks, args.train_split,
+                           args.max_candidates)
+    except (DataError, FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    _print_inference_summary(summary, args.out)
     return 0
 
 

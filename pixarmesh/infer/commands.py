@@ -1,0 +1,49 @@
+"""What `pixarmesh infer` and `pixarmesh baseline` do, as plain functions (the CLI only parses arguments)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pixarmesh.infer.runner import read_subset, run_inference
+
+__all__ = ["infer", "baseline"]
+
+
+def infer(checkpoint: str, data: str, out: str, split: str = "test", subset: str | None = None, depth: str = "gt",
+          masks: str = "gt", layout: str = "pred", temperature: float = 0.0, top_k: int = 0, top_p: float = 1.0,
+          seed: int = 0, max_new_tokens: int | None = None, device: str | None = None,
+          gt_face_counts: bool = False) -> dict:
+    """Model inference over a split; returns the summary (also in `out/summary.json`)."""
+    from pixarmesh.infer.loading import load_inference_model
+    from pixarmesh.infer.scene import ModelPredictor
+    from pixarmesh.models.generate import SamplingConfig
+
+    cfg, model, tok = load_inference_model(checkpoint, data, depth, masks, device)
+    cap = max_new_tokens if max_new_tokens is not None else cfg.model.max_seq_len - 1
+    if cap < 1:
+        raise ValueError(f"--max-new-tokens must be >= 1, got {cap}")
+    sampling = SamplingConfig(temperature=temperature, top_k=top_k, top_p=top_p, max_new_tokens=cap, seed=seed)
+    device_of = next(model.parameters()).device
+    predictor = ModelPredictor(model, tok, sampling, device_of, str(checkpoint), layout, gt_face_counts)
+    ids = read_subset(subset, data) if subset else None
+    return run_inference(predictor, cfg, split, out, ids, layout=layout)
+
+
+def baseline(data: str, out: str, split: str = "test", subset: str | None = None, depth: str = "gt",
+             masks: str = "gt", train_split: str | None = None, max_candidates: int = 32, points: int = 2000,
+             seed: int = 0) -> dict:
+    """Fit the baseline on the train split, run it over `split`; returns the summary."""
+    from pixarmesh.data.front3d import PackedReader
+    from pixarmesh.infer.baseline import BaselinePredictor, fit_baseline, write_stats
+    from pixarmesh.infer.loading import inference_config
+
+    cfg = inference_config(None, data, depth, masks, ["data.object_points=64", "data.scene_points=64"])
+    train_split = train_split or cfg.data.train_split
+    reader = PackedReader(data)
+    stats = fit_baseline(reader, reader.root / cfg.data.processed_dir, train_split, max_candidates, points, seed)
+    Path(out).mkdir(parents=True, exist_ok=True)
+    write_stats(Path(out) / "baseline_stats.json", stats, train_split)
+    predictor = BaselinePredictor(stats, f"baseline fitted on split {train_split!r} of {data}")
+    ids = read_subset(subset, data) if subset else None
+    return run_inference(predictor, cfg, split, out, ids, layout="pred")
+

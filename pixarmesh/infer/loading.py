@@ -1,0 +1,54 @@
+"""Load a trained model for inference: weights from a run / checkpoint path, its resolved config beside them.
+
+`RUN_OR_CKPT` may be a run dir, its `checkpoints/` folder, a step folder (or `last` / `best`) or a
+`model.safetensors` file (`train.checkpoint.resolve_weights_path`); the run's `config.yaml` is found
+by walking up from the weights (a step folder's run dir is two levels up). Data options of the
+inference run (root, depth / masks inputs) override the training config; augmentation is off.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pixarmesh.config import load_config
+
+__all__ = ["find_run_config", "load_inference_model", "inference_config"]
+
+RUN_CONFIG = "config.yaml"
+
+
+def find_run_config(checkpoint: str | Path) -> Path:
+    """The `config.yaml` of the run a checkpoint belongs to, or FileNotFoundError naming where it looked."""
+    from pixarmesh.train.checkpoint import resolve_weights_path
+
+    p = Path(checkpoint)
+    weights = resolve_weights_path(p)
+    candidates = ([p] if p.is_dir() else []) + [weights.parent, weights.parent.parent, weights.parent.parent.parent]
+    for c in candidates:
+        if (c / RUN_CONFIG).is_file():
+            return c / RUN_CONFIG
+    raise FileNotFoundError(f"{checkpoint}: no {RUN_CONFIG} in {', '.join(str(c) for c in candidates)}")
+
+
+def inference_config(config_path: str | Path | None, data_root: str | Path, depth: str, masks: str,
+                     overrides: list[str] | tuple[str, ...] = ()):
+    """The config of an inference run: the training config (or the defaults) with the run's data inputs."""
+    return load_config(config_path, [f"data.root={data_root}", f"data.depth={depth}", f"data.masks={masks}",
+                                     "data.augment=false", *overrides])
+
+
+def load_inference_model(checkpoint: str | Path, data_root: str | Path, depth: str = "gt", masks: str = "gt",
+                         device: str | None = None, overrides: list[str] | tuple[str, ...] = ()):
+    """(cfg, model in eval mode on `device`, tokenizer) of a checkpoint (weights loaded strictly)."""
+    import torch
+
+    from pixarmesh.models.pixarmesh import build_model
+    from pixarmesh.tokenizers import tokenizer_from_config
+    from pixarmesh.train.checkpoint import load_state_into, read_weights
+
+    cfg = inference_config(find_run_config(checkpoint), data_root, depth, masks, overrides)
+    tok = tokenizer_from_config(cfg.tokenizer)
+    model = build_model(cfg, tok)
+    load_state_into(model, read_weights(checkpoint), source=str(checkpoint))
+    dev = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    return cfg, model.to(dev).eval(), tok
