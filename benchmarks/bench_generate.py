@@ -76,9 +76,12 @@ def cpu_part(args) -> dict:
     n = args.tokens
     cond1 = torch.randn(1, cfg.model.num_latents, cfg.model.latent_dim)
     cond8 = torch.randn(8, cfg.model.num_latents, cfg.model.latent_dim)
-    t_cache = time_decode(dec, cond1, n, True, args.repeats)
+    # interleave the batch-1 and batch-8 runs so a load change on a shared machine hits both alike
+    t_cache = t_batch8 = float("inf")
+    for _ in range(args.repeats):
+        t_cache = min(t_cache, time_decode(dec, cond1, n, True, 1))
+        t_batch8 = min(t_batch8, time_decode(dec, cond8, n, True, 1))
     t_nocache = time_decode(dec, cond1, n, False, max(1, args.repeats - 2))
-    t_batch8 = time_decode(dec, cond8, n, True, args.repeats)
     return {
         "model": "tiny (configs/models/tiny.yaml), float32, CPU threads=%d" % torch.get_num_threads(),
         "tokens": n,

@@ -86,6 +86,7 @@ def generate_tokens(decoder: Decoder, cond: torch.Tensor, bos_id: int, grammar=N
     if grammar is not None:
         allowed, next_state = grammar.torch_tables(device)  # (S, V) bool, (S, V) int64
         accepting = torch.as_tensor(grammar.accepting, device=device)
+        stuck = ~allowed.any(-1)  # (S,) states with no way on (only the dead state in a sound grammar)
         if stop_state is not None:
             accepting = accepting.clone()
             accepting[stop_state] = True
@@ -124,14 +125,15 @@ def generate_tokens(decoder: Decoder, cond: torch.Tensor, bos_id: int, grammar=N
         length[rows] = step + 1
         if grammar is not None:
             state = next_state[state, tok]
-            done = accepting[state]
+            done = accepting[state] | stuck[state]  # a stuck row ends unfinished
         else:
             done = (tok[:, None] == stop).any(-1) if stop.numel() else torch.zeros_like(tok, dtype=torch.bool)
+        ok = done if grammar is None else accepting[state]
         if step == cap:
-            finished[rows] = done
+            finished[rows] = ok
             break
         if bool(done.any()):
-            finished[rows[done]] = True
+            finished[rows[done & ok]] = True
             keep = (~done).nonzero()[:, 0]
             if keep.numel() == 0:
                 break
@@ -187,7 +189,9 @@ def generate_objects(model, batch: dict, tokenizer, sampling: SamplingConfig | N
         parsed = parse_object_sequence(tokenizer, r["tokens"], stage1=stage1)
         error = parsed.error
         if not r["finished"]:
-            error = f"hit the max-token cap ({s.max_new_tokens} tokens)" + (f": {error}" if error else "")
+            cut = len(r["tokens"]) > s.max_new_tokens
+            why = f"hit the max-token cap ({s.max_new_tokens} tokens)" if cut else "reached a grammar state with no allowed token"
+            error = why + (f": {error}" if error else "")
         verts = faces = None
         if not stage1 and parsed.complete:
             verts, faces = tokenizer.decode(parsed.mesh_tokens)

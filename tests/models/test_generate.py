@@ -151,3 +151,18 @@ def test_cuda_generation_matches_cpu_and_stays_in_the_grammar(conditioning):
     for o in objs:
         assert g.accepts_prefix(o.tokens)
         assert o.error is None or o.error.startswith("hit the max-token cap")
+
+
+def test_a_grammar_dead_end_ends_the_row_unfinished():
+    from pixarmesh.tokenizers.grammar import GrammarBuilder
+
+    tok = SoupTokenizer()  # vocabulary of 12; the grammar below: <bos> then 5, then nothing is allowed
+    model, _, cond = model_and_cond(tok, scale=1.0)
+    b = GrammarBuilder(tok.vocab_size)
+    start, a, stuck, done = b.state("start"), b.state("a"), b.state("stuck"), b.state("done")
+    b.allow(start, [tok.bos_id], a)
+    b.allow(a, [5], stuck)
+    b.accept(done)
+    g = b.build(start)
+    rows = generate_tokens(model.decoder, cond, tok.bos_id, g, SamplingConfig(temperature=1.0, max_new_tokens=20))
+    assert all(r["tokens"].tolist() == [tok.bos_id, 5] and not r["finished"] for r in rows)
