@@ -1,35 +1,109 @@
-"""`make demo`: the main job on the embedded toy world, run stage by stage.
+"""`make demo`: the whole pipeline on the embedded toy world, on the CPU, from nothing.
 
-Each stage runs only once the piece it needs exists; stages that are not built yet are listed as
-such, never faked. The full chain (toy world -> preprocessing -> stage-1 and stage-2 training ->
-inference with GT and predicted-like inputs -> evaluation table) is the target of the demo issue.
+It runs the same `pixarmesh` subcommands a user would, printing each one:
+
+1. `make-toy-data`: a toy world in the packed 3D-FRONT schema (data/toy);
+2. `preprocess`: artist-compatible canonical meshes (data/toy/processed);
+3. `train` stage 1 (pose prefix only), then stage 2 (full sequence) from the stage-1 weights;
+4. `infer` on the test split with GT inputs and with predicted-like inputs (depth with a scale/shift
+   error, imperfect masks), and `baseline` (class-mean boxes and meshes) on the same inputs;
+5. `eval` of the four prediction folders; the table is printed and written with metrics.json.
+
+Every stage is resumable: a rerun reuses the toy world when its parameters match, skips finished
+meshes and images, and resumes training from its checkpoints (a finished run returns at once).
+Delete `runs/demo` and `data/toy` to start over.
 """
 
 from __future__ import annotations
 
+import json
+import shlex
+import time
 from pathlib import Path
 
-from pixarmesh.config import load_config, save_config
+REPO = Path(__file__).resolve().parent.parent
 
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs" / "toy"
+# The demo's toy world: rooms, image size, and a small shared furniture catalogue
+DEMO_WORLD = {"scenes": 48, "seed": 0, "height": 192, "width": 256, "models_per_class": 2}
+# The evaluation protocol on the CPU (the paper's constants are the defaults of `pixarmesh eval`)
+DEMO_PROTOCOL = ["eval.points_per_mesh=2000", "eval.fit_points=1000", "eval.restarts=8",
+                 "eval.object_steps=30", "eval.scene_steps=60"]
+# Metrics where lower is better; every other compared metric is higher-is-better
+_LOWER_IS_BETTER = {("object", "cd"), ("scene", "cd"), ("scene", "cd_s")}
+_COMPARED = [("object", "cd"), ("object", "f_score"), ("scene", "cd"), ("scene", "cd_s"), ("scene", "f_score"),
+             ("layout", "box_iou")]
 
-# (stage, what it needs) for the stages that do not exist yet, in pipeline order
-_PENDING = [
-    ("toy world", "pixarmesh.data (make-toy-data)"),
-    ("mesh preprocessing", "pixarmesh.preprocess"),
-    ("stage-1 and stage-2 training", "pixarmesh.train"),
-    ("inference on the test split", "pixarmesh.infer"),
-    ("evaluation and the paper's tables", "pixarmesh.eval"),
-]
+
+def _run(args: list[str]) -> None:
+    from pixarmesh.cli import main
+
+    print(f"\n$ pixarmesh {shlex.join(args)}", flush=True)
+    t0 = time.perf_counter()
+    rc = main(args)
+    print(f"  ({time.perf_counter() - t0:.0f} s)", flush=True)
+    if rc not in (0, None):
+        raise SystemExit(f"demo: `pixarmesh {args[0]}` failed with exit code {rc}")
 
 
-def run_demo(out: str | Path) -> int:
-    out = Path(out)
-    print(f"PixARMesh demo -> {out}")
-    for name in ("stage1", "stage2"):
-        cfg = load_config(CONFIG_DIR / f"{name}.yaml")
-        path = save_config(cfg, out / f"{name}.config.yaml")
-        print(f"  [done] resolved configs/toy/{name}.yaml -> {path}")
-    for stage, needs in _PENDING:
-        print(f"  [not built yet] {stage} (needs {needs})")
+def _world_matches(data: Path) -> bool:
+    summary = data / "summary.json"
+    if not summary.is_file():
+        return False
+    have = json.loads(summary.read_text())
+    return all(have.get(k) == v for k, v in DEMO_WORLD.items())
+
+
+def compare_to_baseline(metrics: dict) -> list[tuple[str, str, float | None, float | None, bool]]:
+    """(inputs, metric, model, baseline, model is better) for each run pair with the same inputs."""
+    rows = []
+    runs = metrics["runs"]
+    for model in (r for r in runs if r["method"] == "pixarmesh"):
+        base = next((r for r in runs if r["method"] == "baseline" and r["inputs"] == model["inputs"]), None)
+        if base is None:
+            continue
+        label = ", ".join(f"{v} {k}" for k, v in model["inputs"].items() if k in ("depth", "masks"))
+        for section, key in _COMPARED:
+            a, b = model[section][key], base[section][key]
+            better = a is not None and b is not None and ((a < b) if (section, key) in _LOWER_IS_BETTER else (a > b))
+            rows.append((label, f"{section}.{key}", a, b, better))
+    return rows
+
+
+def run_demo(out: str | Path = "runs/demo", data: str | Path = "data/toy") -> int:
+    out, data = Path(out), Path(data)
+    t0 = time.perf_counter()
+    print(f"PixARMesh demo: toy world in {data}, runs in {out}")
+    if _world_matches(data):
+        print(f"\n(reusing the toy world in {data})")
+    else:
+        w = DEMO_WORLD
+        _run(["make-toy-data", "--out", str(data), "--scenes", str(w["scenes"]), "--seed", str(w["seed"]),
+              "--height", str(w["height"]), "--width", str(w["width"]), "--models-per-class", str(w["models_per_class"])])
+    _run(["preprocess", str(data / "meshes"), "--out", str(data / "processed"), "--workers", "2", "--no-progress"])
+    common = [f"data.root={data}"]
+    _run(["train", "--config", str(REPO / "configs/toy/stage1.yaml"), f"train.run_dir={out / 'stage1'}", *common])
+    _run(["train", "--config", str(REPO / "configs/toy/stage2.yaml"), f"train.run_dir={out / 'stage2'}",
+          f"train.init_from={out / 'stage1' / 'checkpoints' / 'last'}", *common])
+    preds, bases = [], []
+    for inputs in ("pred", "gt"):
+        flags = ["--depth", inputs, "--masks", inputs]
+        pred, base = out / f"infer_{inputs}", out / f"baseline_{inputs}"
+        _run(["infer", "--checkpoint", str(out / "stage2"), "--data", str(data), "--split", "test", "--out", str(pred), *flags])
+        _run(["baseline", "--data", str(data), "--split", "test", "--out", str(base), *flags])
+        preds.append(str(pred))
+        bases.append(str(base))
+    _run(["eval", "--pred", *preds, "--baseline", *bases, "--data", str(data), "--out", str(out / "eval"), *DEMO_PROTOCOL])
+
+    metrics = json.loads((out / "eval" / "metrics.json").read_text())
+    print("\nModel versus baseline (same inputs):")
+    wins = 0
+    rows = compare_to_baseline(metrics)
+    for inputs, name, a, b, better in rows:
+        wins += better
+        fmt = (lambda x: "—" if x is None else f"{x:.4g}")
+        print(f"  [{'better' if better else 'NOT better'}] {inputs:22s} {name:16s} model {fmt(a):>9s}  baseline {fmt(b):>9s}")
+    print(f"\nThe model beats the baseline on {wins} of {len(rows)} comparisons.")
+    print(f"Scenes (GLB, preview PNG): {out}/infer_pred/*/ and {out}/infer_gt/*/; "
+          f"metrics: {out}/eval/metrics.json; table: {out}/eval/table.md")
+    print(f"Demo finished in {time.perf_counter() - t0:.0f} s.")
     return 0
