@@ -83,7 +83,7 @@ def cpu_part(args) -> dict:
         t_batch8 = min(t_batch8, time_decode(dec, cond8, n, True, 1))
     t_nocache = time_decode(dec, cond1, n, False, max(1, args.repeats - 2))
     return {
-        "model": "tiny (configs/models/tiny.yaml), float32, CPU threads=%d" % torch.get_num_threads(),
+        "model": f"tiny (configs/models/tiny.yaml), float32, CPU threads={torch.get_num_threads()}",
         "tokens": n,
         "seconds_cached_b1": t_cache,
         "seconds_uncached_b1": t_nocache,
@@ -116,7 +116,7 @@ def gpu_part(args, device: torch.device | None = None) -> dict:
             row[f"tokens_per_s_b{b}"] = decode_step_rate(dec, cond, args.rate_tokens, 1)
         cond = torch.randn(8, m.num_latents, m.latent_dim, device=device, dtype=torch.bfloat16)
         if args.scene_tokens > 0:
-            row["scene_8x%d_seconds" % args.scene_tokens] = time_decode(dec, cond, args.scene_tokens, True, 1)
+            row[f"scene_8x{args.scene_tokens}_seconds"] = time_decode(dec, cond, args.scene_tokens, True, 1)
         if cuda:
             row["peak_memory_gib"] = torch.cuda.max_memory_allocated(device) / 2**30
         out[preset] = row

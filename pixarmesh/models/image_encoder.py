@@ -78,10 +78,14 @@ class ImageEncoder(nn.Module):
         if is_random or not pretrained:
             if cfg is None:
                 raise ValueError(f"image_encoder {spec!r}: unknown DINOv2 size; give a folder or a known hub id")
-            if is_random and str(torch.empty(0).device) != "meta":
-                with torch.random.fork_rng(devices=[]):
+            here = torch.empty(0).device  # the device a surrounding `with torch.device(...)` asks for
+            if is_random and here.type != "meta":
+                # the same weights in every process and on every device: drawn on the CPU from a fixed
+                # seed, the caller's RNG state (CPU and CUDA) left untouched
+                with torch.random.fork_rng(), torch.device("cpu"):
                     torch.manual_seed(RANDOM_SEED)
                     self.model = Dinov2WithRegistersModel(cfg)
+                self.model.to(here)
             else:
                 self.model = Dinov2WithRegistersModel(cfg)
         else:

@@ -86,7 +86,7 @@ def synthetic_batch(tok: MeshTokenizer, objects_per_image=(2, 1), points=64, sce
     index = np.repeat(np.arange(n_img), objects_per_image)
     b = len(index)
     seqs, types, nf = [], [], []
-    for i in range(b):
+    for _ in range(b):
         corners = rng.uniform(-0.9, 0.9, size=(8, 3))
         f = int(rng.integers(2, 6))
         v, fa = random_mesh(rng, f)
@@ -98,7 +98,7 @@ def synthetic_batch(tok: MeshTokenizer, objects_per_image=(2, 1), points=64, sce
     t_max = max(len(s) for s in seqs)
     tokens = np.full((b, t_max), tok.pad_id, dtype=np.int64)
     typ = np.zeros((b, t_max), dtype=np.int8)
-    for i, (s, t) in enumerate(zip(seqs, types)):
+    for i, (s, t) in enumerate(zip(seqs, types, strict=True)):
         tokens[i, : len(s)] = s
         typ[i, : len(t)] = t
     g = torch.Generator().manual_seed(seed)

@@ -8,13 +8,12 @@ import math
 import numpy as np
 import pytest
 import torch
+from model_helpers import SoupTokenizer, synthetic_batch, tiny_config
 
 from pixarmesh.models.generate import SamplingConfig, filter_logits, generate_objects, generate_tokens
 from pixarmesh.models.pixarmesh import build_model
 from pixarmesh.tokenizers import build_tokenizer
 from pixarmesh.tokenizers.sequence import parse_object_sequence
-
-from model_helpers import SoupTokenizer, synthetic_batch, tiny_config
 
 TOKENIZERS = {
     "edgerunner": lambda: build_tokenizer("edgerunner", resolution=16),
@@ -52,7 +51,7 @@ def test_cached_equals_uncached_greedy(name, conditioning):
     s = SamplingConfig(max_new_tokens=80)
     cached = generate_tokens(model.decoder, cond, tok.bos_id, g, s)
     uncached = generate_tokens(model.decoder, cond, tok.bos_id, g, SamplingConfig(max_new_tokens=80, use_cache=False))
-    for a, b in zip(cached, uncached):
+    for a, b in zip(cached, uncached, strict=True):
         np.testing.assert_array_equal(a["tokens"], b["tokens"])
         assert a["finished"] == b["finished"]
 
@@ -77,8 +76,8 @@ def test_seeded_sampling_is_reproducible():
     runs = [generate_tokens(model.decoder, cond, tok.bos_id, g,
                             SamplingConfig(temperature=1.0, top_k=5, top_p=0.9, max_new_tokens=40, seed=s))
             for s in (7, 7, 8)]
-    same = all(np.array_equal(a["tokens"], b["tokens"]) for a, b in zip(runs[0], runs[1]))
-    other = all(np.array_equal(a["tokens"], b["tokens"]) for a, b in zip(runs[0], runs[2]))
+    same = all(np.array_equal(a["tokens"], b["tokens"]) for a, b in zip(runs[0], runs[1], strict=True))
+    other = all(np.array_equal(a["tokens"], b["tokens"]) for a, b in zip(runs[0], runs[2], strict=True))
     assert same and not other
 
 
@@ -144,7 +143,7 @@ def test_cuda_generation_matches_cpu_and_stays_in_the_grammar(conditioning):
     cpu = generate_tokens(model.decoder, cond, tok.bos_id, g, s)
     model.cuda()
     cuda = generate_tokens(model.decoder, cond.cuda(), tok.bos_id, g, s)
-    for a, b in zip(cpu, cuda):  # float64 on both devices: the same greedy choices
+    for a, b in zip(cpu, cuda, strict=True):  # float64 on both devices: the same greedy choices
         np.testing.assert_array_equal(a["tokens"], b["tokens"])
     batch = {k: v.cuda() if torch.is_tensor(v) else v for k, v in batch.items()}
     objs = generate_objects(model.float(), batch, tok, SamplingConfig(temperature=1.0, max_new_tokens=300))

@@ -8,12 +8,11 @@ import math
 import pytest
 import torch
 import torch.nn.functional as F
+from model_helpers import SoupTokenizer, synthetic_batch, tiny_config
 
 from pixarmesh.models.image_encoder import ImageEncoder
 from pixarmesh.models.pixarmesh import build_model
 from pixarmesh.models.point_encoder import FourierEmbedding, sample_image_features
-
-from model_helpers import SoupTokenizer, synthetic_batch, tiny_config
 
 
 def test_fourier_embedding_exact_values():
@@ -49,6 +48,14 @@ def test_image_encoder_pads_to_28_normalizes_and_is_deterministic():
     torch.testing.assert_close(feat, tokens.transpose(1, 2).reshape(2, 32, 4, 4))
     torch.testing.assert_close(ImageEncoder("random", 32)(images), feat)  # seeded: same weights anywhere
     assert enc(torch.rand(1, 3, 56, 57)).shape == (1, 32, 4, 6)
+
+
+def test_random_image_encoder_leaves_the_callers_rng_alone():
+    torch.manual_seed(5)
+    expected = torch.rand(3)
+    torch.manual_seed(5)
+    ImageEncoder("random", 32)
+    torch.testing.assert_close(torch.rand(3), expected)
 
 
 def test_image_encoder_bad_specs():
