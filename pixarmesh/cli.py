@@ -83,6 +83,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="redo images a previous run into --out finished")
     p.set_defaults(func=_run_perceive)
 
+    p = sub.add_parser("reconstruct", help="one photo -> scene GLB, per-object meshes, objects.json, preview PNG (perception + scene inference)")
+    p.add_argument("image", help="the photo (.jpg .png ...)")
+    p.add_argument("--checkpoint", required=True, help="run dir, checkpoints/ folder, step folder or model.safetensors")
+    p.add_argument("--out", required=True, help="output folder (replaced atomically)")
+    _add_perception_args(p)
+    p.add_argument("--temperature", type=float, default=0.0, help="sampling temperature (0 = greedy)")
+    p.add_argument("--seed", type=int, default=0, help="sampling seed")
+    p.add_argument("--max-new-tokens", type=int, default=None, help="token cap per object (default: model.max_seq_len - 1)")
+    p.set_defaults(func=_run_reconstruct)
+
     p = sub.add_parser("infer", help="reconstruct every image of a split: per-object PLYs, scene GLBs, preview PNG, prediction.json")
     p.add_argument("--checkpoint", required=True, help="run dir, checkpoints/ folder, step folder or model.safetensors")
     _add_inference_args(p)
@@ -255,6 +265,29 @@ def _perception_inputs(args: argparse.Namespace):
     if args.min_mask_pixels < 0:
         raise ValueError("--min-mask-pixels must be >= 0")
     return intrinsics, PerceptionSettings(instances=InstanceSettings(min_pixels=args.min_mask_pixels))
+
+
+def _run_reconstruct(args: argparse.Namespace) -> int:
+    import json
+    import logging
+
+    from pixarmesh.data.front3d import DataError
+    from pixarmesh.perception.models import ModelNotFoundError
+    from pixarmesh.perception.reconstruct import reconstruct
+
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        intrinsics, settings = _perception_inputs(args)
+        doc = reconstruct(args.image, args.checkpoint, args.out, args.depth_model, args.seg_models[0],
+                          args.seg_models[1], intrinsics, args.device, settings, temperature=args.temperature,
+                          seed=args.seed, max_new_tokens=args.max_new_tokens)
+    except (ModelNotFoundError, FileNotFoundError, DataError, ValueError, RuntimeError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(json.dumps({"objects": len(doc["objects"]), "failed": len(doc["failed_objects"]),
+                      "scene": f"{args.out}/scene.glb" if doc["scene"] else None, "json": f"{args.out}/objects.json",
+                      "preview": f"{args.out}/preview.png"}))
+    return 0
 
 
 def _run_perceive(args: argparse.Namespace) -> int:

@@ -7,7 +7,7 @@
 - `objects/{k:02d}_{label}.ply`: each mesh alone, same frame;
 - `objects.json`: per object its label, class id, detection score, mask index, the mask's inclusive
   pixel box, the 3-D pose corners (8, 3) when known and the mesh's bounds and face count; plus the
-  camera (K, rect_inv, pitch, roll, floor found);
+  camera (K, rect_inv, pitch, roll, floor found) and the objects that failed, with their reasons;
 - `preview.png`: the photo with the instance masks and labels (left) beside the meshes rendered back
   into the camera with flat shading (right).
 """
@@ -101,8 +101,13 @@ def _png(image: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
-def export_reconstruction(out: str | Path, perceived, objects: list[ReconstructedObject]) -> dict:
-    """Write the reconstruction of one `PerceivedImage` (module docstring); returns the objects.json content."""
+def export_reconstruction(out: str | Path, perceived, objects: list[ReconstructedObject],
+                          failed: list[dict] | None = None, extra: dict | None = None) -> dict:
+    """Write the reconstruction of one `PerceivedImage` (module docstring); returns the objects.json content.
+
+    `failed` lists the objects that could not be reconstructed (recorded, never dropped); `extra` is
+    merged into objects.json.
+    """
     import trimesh
 
     scene = trimesh.Scene()
@@ -128,7 +133,8 @@ def export_reconstruction(out: str | Path, perceived, objects: list[Reconstructe
                "camera": {"K": perceived.K.tolist(), "rect_inv": g.rect_inv.tolist(),
                           "wrd2cam_rect": g.wrd2cam_rect.tolist(), "pitch_deg": g.pitch_deg, "roll_deg": g.roll_deg,
                           "floor_found": g.floor_found, "intrinsics_source": perceived.focal_source},
-               "scene": "scene.glb" if objects else None, "objects": records}
+               "scene": "scene.glb" if objects else None, "objects": records,
+               "failed_objects": list(failed or []), **(extra or {})}
         if objects:  # (an empty scene has no GLB)
             atomic_write_bytes(tmp / "scene.glb", scene.export(file_type="glb"))
         atomic_write_text(tmp / "objects.json", json.dumps(doc, indent=1))
