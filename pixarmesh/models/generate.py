@@ -77,6 +77,9 @@ def generate_tokens(decoder: Decoder, cond: torch.Tensor, bos_id: int, grammar=N
     e.g. `<bos> pose <sep>` for a given layout); they count toward the `max_new_tokens` cap.
     """
     s = sampling or SamplingConfig()
+    if not 1 <= s.max_new_tokens <= decoder.spec.max_seq_len:
+        raise ValueError(f"max_new_tokens must be in [1, max_seq_len={decoder.spec.max_seq_len}], "
+                         f"got {s.max_new_tokens}")
     device = cond.device
     b = cond.shape[0]
     gen = None

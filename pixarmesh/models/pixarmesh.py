@@ -86,6 +86,12 @@ class PixARMesh(nn.Module):
             losses["logits"] = logits
         return losses
 
+    def generate(self, batch: dict, tokenizer, sampling=None, stage1: bool = False):
+        """Constrained generation of every object in `batch` (see `generate_objects`)."""
+        from pixarmesh.models.generate import generate_objects
+
+        return generate_objects(self, batch, tokenizer, sampling, stage1=stage1)
+
 
 def build_model(cfg, tokenizer=None, pretrained_image_encoder: bool = True) -> PixARMesh:
     """The model a full `Config` describes (vocabulary from its tokenizer unless one is given)."""

@@ -117,6 +117,10 @@ def test_generate_objects_decodes_and_reports_the_cap():
             assert o.corners.shape == (8, 3) and o.vertices is not None and o.faces is not None
             v, f = tok.decode(parse_object_sequence(tok, o.tokens).mesh_tokens)
             np.testing.assert_array_equal(f, o.faces)
+    again = model.generate(batch, tok, SamplingConfig(temperature=1.0, max_new_tokens=400, seed=0))
+    assert all(np.array_equal(a.tokens, b.tokens) for a, b in zip(objs, again, strict=True))  # seeded
+    with pytest.raises(ValueError, match="max_new_tokens"):
+        model.generate(batch, tok, SamplingConfig(max_new_tokens=model.cfg.max_seq_len + 1))
     capped = generate_objects(model, batch, tok, SamplingConfig(max_new_tokens=10))
     for o in capped:  # 10 tokens cannot even finish the 24-token pose
         assert o.error.startswith("hit the max-token cap (10 tokens)") and o.corners is None
