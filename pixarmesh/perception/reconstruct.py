@@ -3,6 +3,7 @@
 1. The checkpoint's run config and the three perception models are resolved first (a missing one
    fails at once); the photo is read (a bad file names itself).
 2. `perceive_image` gives depth, K, gravity and instance masks; the perception models are released.
+   With no instance at all the outputs are written without a scene (objects.json says why).
 3. The photo is written as a one-image dataset root (`writer.write_packed`: packed row, `pred/`
    depth and masks) and `pixarmesh.infer.commands.infer` runs on it with predicted depth, masks and
    layout, exactly as on a test split.
@@ -75,6 +76,10 @@ def reconstruct(image_path, checkpoint, out, depth_model=None, detector=None, se
     notes = [f"{w.category.__name__}: {w.message}" for w in caught]
     if own_models:
         _release(models)
+    extra = {"source": str(image_path), "checkpoint": str(checkpoint), "warnings": notes}
+    if len(p.instances) == 0:  # nothing detected: no scene to infer
+        extra["warnings"].append(f"{image_path}: no furniture instance detected ({p.instances.counts})")
+        return export_reconstruction(out, p, [], [], extra={**extra, "coverage": None, "inference": None})
     out.parent.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix=f".{out.name}.work.", dir=out.parent))
     try:
@@ -86,9 +91,8 @@ def reconstruct(image_path, checkpoint, out, depth_model=None, detector=None, se
             raise RuntimeError(f"{image_path}: scene inference failed ({summary['images'].get('failed_reasons')})")
         pred = read_prediction(work / "infer" / p.uid)
         objects, failed = placed_objects(pred, work / "infer" / p.uid, p.instances.scores)
-        doc = export_reconstruction(out, p, objects, failed, extra={
-            "source": str(image_path), "checkpoint": str(checkpoint), "warnings": notes,
-            "coverage": summary.get("coverage"), "inference": "inference/"})
+        doc = export_reconstruction(out, p, objects, failed,
+                                    extra={**extra, "coverage": summary.get("coverage"), "inference": "inference/"})
         shutil.move(str(work), str(out / "inference"))
     finally:
         shutil.rmtree(work, ignore_errors=True)

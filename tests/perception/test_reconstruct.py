@@ -82,3 +82,16 @@ def test_reconstruct_fails_at_once_on_missing_inputs(tiny_model_dirs, tiny_check
     (tmp_path / "bad.jpg").write_bytes(b"junk")
     assert main(_args(tiny_model_dirs, tmp_path / "bad.jpg", tiny_checkpoint, tmp_path / "c")) == 2
     assert "bad.jpg" in capsys.readouterr().err and not (tmp_path / "c").exists()
+
+
+@pytest.mark.slow
+def test_reconstruct_without_detections_writes_no_scene(tiny_model_dirs, tiny_checkpoint, tmp_path):
+    photo = tmp_path / "empty.png"
+    cv2.imwrite(str(photo), (np.random.default_rng(3).random((40, 50, 3)) * 255).astype(np.uint8))
+    args = _args(tiny_model_dirs, photo, tiny_checkpoint, tmp_path / "rec")
+    args[args.index("--min-mask-pixels") + 1] = str(10 ** 6)  # every mask is too small
+    assert main(args) == 0
+    doc = json.loads((tmp_path / "rec" / "objects.json").read_text())
+    assert doc["scene"] is None and doc["objects"] == [] and doc["failed_objects"] == []
+    assert any("no furniture instance" in w for w in doc["warnings"])
+    assert not (tmp_path / "rec" / "scene.glb").exists() and (tmp_path / "rec" / "preview.png").is_file()
