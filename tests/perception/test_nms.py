@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from pixarmesh.perception.nms import box_iou, grounded_nms, nms, per_class_nms
 
@@ -68,3 +70,23 @@ def test_grounded_nms_two_stages_hand_worked():
     assert grounded_nms(boxes, scores, classes).tolist() == [0, 3, 7]
     # the order matters: per-class first would keep the lamp 6 (no other lamp overlaps it)
     assert 6 in per_class_nms(boxes, scores, classes, 0.6).tolist()
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2 ** 31 - 1), st.integers(1, 25), st.floats(0.1, 0.9))
+def test_nms_properties_on_random_boxes(seed, n, thr):
+    rng = np.random.default_rng(seed)
+    xy = rng.uniform(0, 50, (n, 2))
+    boxes = np.concatenate([xy, xy + rng.uniform(1, 30, (n, 2))], axis=1)
+    scores = rng.random(n)
+    keep = nms(boxes, scores, thr)
+    iou = box_iou(boxes, boxes)
+    kept = set(keep.tolist())
+    assert (np.diff(scores[keep]) <= 0).all()
+    for i in keep:  # kept boxes never overlap each other above the threshold
+        assert all(iou[i, j] <= thr for j in keep if j != i)
+    for i in set(range(n)) - kept:  # every dropped box overlaps a kept, higher-scored box above it
+        assert any(iou[i, j] > thr and scores[j] >= scores[i] for j in keep)
+    classes = rng.integers(0, 3, n)
+    both = grounded_nms(boxes, scores, classes, 0.8, thr)
+    assert set(both.tolist()) <= set(nms(boxes, scores, 0.8).tolist())
