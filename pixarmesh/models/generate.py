@@ -110,6 +110,10 @@ def generate_tokens(decoder: Decoder, cond: torch.Tensor, bos_id: int, grammar=N
     rows = torch.arange(b, device=device)  # original index of each live row
     if grammar is not None:
         for j in range(p):
+            bad = ~allowed[state, prefix[:, j]]
+            if bool(bad.any()):
+                raise ValueError(f"forced prefix token {j} is not allowed by the grammar in rows "
+                                 f"{bad.nonzero()[:, 0].tolist()}")
             state = next_state[state, prefix[:, j]]
 
     seq = prefix  # (B_live, t) only used without the cache

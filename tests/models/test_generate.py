@@ -169,3 +169,18 @@ def test_a_grammar_dead_end_ends_the_row_unfinished():
     g = b.build(start)
     rows = generate_tokens(model.decoder, cond, tok.bos_id, g, SamplingConfig(temperature=1.0, max_new_tokens=20))
     assert all(r["tokens"].tolist() == [tok.bos_id, 5] and not r["finished"] for r in rows)
+
+
+def test_forced_prefix_continues_like_free_greedy_and_is_checked():
+    tok = TOKENIZERS["edgerunner"]()
+    model, _, cond = model_and_cond(tok, "prefix")
+    g = tok.grammar()
+    s = SamplingConfig(max_new_tokens=120)
+    free = generate_tokens(model.decoder, cond, tok.bos_id, g, s)
+    prefix = torch.as_tensor(np.stack([r["tokens"][:30] for r in free]))  # <bos>, pose, <sep>, 4 mesh
+    forced = generate_tokens(model.decoder, cond, tok.bos_id, g, s, prefix=prefix)
+    for a, b in zip(free, forced, strict=True):
+        np.testing.assert_array_equal(a["tokens"], b["tokens"])
+    prefix[1, 0] = tok.eos_id  # not a <bos>: the grammar rejects it
+    with pytest.raises(ValueError, match=r"not allowed by the grammar in rows \[1\]"):
+        generate_tokens(model.decoder, cond, tok.bos_id, g, s, prefix=prefix)
