@@ -118,6 +118,7 @@ class TrainConfig:
     save_every: int = param(1000, "steps between checkpoints")
     keep_last: int = param(3, "step checkpoints kept besides last and best")
     compile: bool = param(False, "wrap the model in torch.compile")
+    grad_checkpointing: bool = param(False, "recompute decoder activations in the backward pass to save memory")
     bucket_window: int = param(50, "global batches sorted by token length together to cut padding (0: off)")
 
     def validate(self) -> None:

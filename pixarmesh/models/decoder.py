@@ -30,6 +30,7 @@ import math
 from dataclasses import dataclass
 
 import torch
+import torch.utils.checkpoint
 import torch.nn.functional as F
 from torch import nn
 
@@ -236,6 +237,7 @@ class Decoder(nn.Module):
         if spec.conditioning not in ("prefix", "cross_attention"):
             raise ValueError(f"conditioning must be 'prefix' or 'cross_attention', got {spec.conditioning!r}")
         self.spec = spec
+        self.gradient_checkpointing = False  # set by the trainer (train.grad_checkpointing)
         d = spec.n_embd
         self.wte = nn.Embedding(spec.vocab_size, d)
         self.wpe = nn.Embedding(spec.prefix_len + spec.max_seq_len, d)
@@ -291,8 +293,12 @@ class Decoder(nn.Module):
         return self.drop(x + self.wpe(pos)), ctx
 
     def _run(self, x, ctx, cache=None):
+        recompute = self.gradient_checkpointing and self.training and cache is None and torch.is_grad_enabled()
         for i, block in enumerate(self.blocks):
-            x = block(x, ctx, cache, i)
+            if recompute:  # keep only block inputs; recompute activations in the backward pass
+                x = torch.utils.checkpoint.checkpoint(block, x, ctx, None, i, use_reentrant=False)
+            else:
+                x = block(x, ctx, cache, i)
         return self.ln_f(x)
 
     # --- training / scoring ----------------------------------------------------------------------

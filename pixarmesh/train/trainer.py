@@ -189,6 +189,7 @@ def train(cfg: Config, data: TrainingData | None = None, val_data: TrainingData 
 
     torch.manual_seed(t.seed)
     model = _build_model(cfg, tokenizer).to(dist.device)
+    model.decoder.gradient_checkpointing = t.grad_checkpointing
     ckpts = CheckpointManager(run_dir, keep_last=t.keep_last)
     optimizer = build_optimizer(model, t)
     start = 0

@@ -100,3 +100,25 @@ def test_unknown_conditioning_is_rejected():
     with pytest.raises(ValueError, match="conditioning"):
         Decoder(DecoderSpec(vocab_size=5, n_layer=1, n_embd=8, n_head=2, max_seq_len=4, cond_dim=2, num_cond=1,
                             conditioning="film"))
+
+
+def test_gradient_checkpointing_gives_the_same_loss_and_gradients():
+    dec = make_decoder(conditioning="cross_attention")
+    dec.train()
+    g = torch.Generator().manual_seed(0)
+    tokens = torch.randint(0, 11, (3, 9), generator=g)
+    cond = torch.randn(3, dec.spec.num_cond, dec.spec.cond_dim, generator=g, dtype=torch.float64)
+    types = torch.full((3, 8), 4, dtype=torch.int8)
+
+    def grads(flag: bool):
+        dec.zero_grad()
+        dec.gradient_checkpointing = flag
+        _, losses = dec(tokens[:, :-1], cond, targets=tokens[:, 1:], types=types)
+        losses["loss"].backward()
+        return losses["loss"].detach(), {n: p.grad.clone() for n, p in dec.named_parameters() if p.grad is not None}
+
+    loss_a, ga = grads(False)
+    loss_b, gb = grads(True)
+    assert torch.equal(loss_a, loss_b) and ga.keys() == gb.keys()
+    for name in ga:
+        torch.testing.assert_close(ga[name], gb[name], rtol=0, atol=1e-12)
