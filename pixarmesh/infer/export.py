@@ -7,6 +7,8 @@ Everything is written atomically (`pixarmesh.io`).
 
 from __future__ import annotations
 
+import json
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +16,7 @@ import numpy as np
 from pixarmesh.io import atomic_write_bytes
 from pixarmesh.preprocess.mesh_io import write_ply
 
-__all__ = ["write_object_ply", "write_scene_glb", "class_color", "read_glb_nodes"]
+__all__ = ["write_object_ply", "write_scene_glb", "class_color", "read_glb_nodes", "empty_glb"]
 
 _PALETTE = np.array([  # (12, 3) uint8, one colour per class id 0..11
     [150, 150, 150], [31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40], [148, 103, 189],
@@ -39,12 +41,24 @@ def write_scene_glb(path: str | Path, nodes: list[tuple[str, np.ndarray, np.ndar
     """
     import trimesh
 
+    if not nodes:  # trimesh refuses to export an empty scene
+        atomic_write_bytes(path, empty_glb())
+        return
     scene = trimesh.Scene()
     for name, v, f, cid in nodes:
         mesh = trimesh.Trimesh(np.asarray(v, np.float64), np.asarray(f, np.int64), process=False)
         mesh.visual = trimesh.visual.ColorVisuals(mesh, face_colors=np.append(class_color(cid), 255))
         scene.add_geometry(mesh, node_name=name, geom_name=name)
     atomic_write_bytes(path, scene.export(file_type="glb"))
+
+
+def empty_glb() -> bytes:
+    """A valid binary glTF 2.0 file holding one empty scene (header + one space-padded JSON chunk)."""
+    body = json.dumps({"asset": {"version": "2.0", "generator": "pixarmesh"}, "scenes": [{}], "scene": 0},
+                      separators=(",", ":")).encode()
+    body += b" " * (-len(body) % 4)
+    chunk = struct.pack("<II", len(body), 0x4E4F534A) + body  # chunk type "JSON"
+    return struct.pack("<4sII", b"glTF", 2, 12 + len(chunk)) + chunk
 
 
 def read_glb_nodes(path: str | Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:

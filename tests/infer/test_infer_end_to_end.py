@@ -1,0 +1,144 @@
+"""End to end on the processed toy world: a tiny model overfit on the test image's objects is run by
+`pixarmesh infer` and reproduces the GT canonical meshes and boxes; GLB nodes, metric frame, resume,
+a GT layout, predicted masks, and a forced failure that is counted in coverage."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pixarmesh.cli import main
+from pixarmesh.config import load_config
+from pixarmesh.data.augment import SceneTransform
+from pixarmesh.data.dataset import ObjectDataset
+from pixarmesh.data.front3d import read_ply
+from pixarmesh.geometry.boxes import aabb_corners, transform_points
+from pixarmesh.geometry.mesh import face_key_set
+from pixarmesh.geometry.quantize import bin_size, dequantize, quantize
+from pixarmesh.infer.commands import infer
+from pixarmesh.infer.export import read_glb_nodes
+from pixarmesh.infer.prediction import read_prediction
+
+REPO = Path(__file__).resolve().parents[2]
+os.environ["PIXARMESH_NO_PROGRESS"] = "1"
+CAP = 700  # > the longest toy test sequence (559 tokens)
+
+
+@pytest.fixture(scope="module")
+def overfit(processed_toy_world, tmp_path_factory):
+    """(data root, run dir, config, GT samples by inst_id): a tiny model trained on the test split itself."""
+    from pixarmesh.train.trainer import train
+
+    run = tmp_path_factory.mktemp("infer") / "run"
+    cfg = load_config(REPO / "configs/toy/tiny.yaml", [
+        f"data.root={processed_toy_world}", "data.augment=false", "data.num_workers=0", "data.train_split=test",
+        f"train.run_dir={run}", "train.max_steps=80", "train.global_batch_size=3", "train.micro_batch_size=3",
+        "train.warmup_steps=5", "train.lr=1e-2", "train.min_lr=1e-3", "train.val_every=0", "train.save_every=1000",
+        "train.log_every=10", "model.face_count_dropout=0.0"])
+    result = train(cfg)
+    assert result.history[-1]["loss"] < 0.05
+    gt = ObjectDataset(cfg, "test", train=False)
+    assert len(gt) == 3 and not gt.skipped
+    return processed_toy_world, run, cfg, gt
+
+
+@pytest.mark.slow
+def test_overfit_model_reproduces_gt_meshes_and_boxes(overfit, tmp_path):
+    root, run, cfg, gt = overfit
+    out = tmp_path / "pred"
+    summary = infer(str(run), str(root), str(out), gt_face_counts=True, max_new_tokens=CAP)
+    assert summary["images"]["done"] == 1 and summary["coverage"] == 1.0
+    uid = gt[0]["uid"]
+    pred = read_prediction(out / uid)
+    assert (pred.method, pred.inputs) == ("pixarmesh", {"depth": "gt", "masks": "gt", "layout": "pred"})
+    by_inst = {o.inst_id: o for o in pred.objects}
+    step = bin_size(cfg.tokenizer.resolution)
+    st = SceneTransform(np.array(pred.normalization["centre"]), pred.normalization["scale"], pred.normalization["yaw"])
+    rec = gt.reader.record("test", 0)
+    nodes = read_glb_nodes(out / uid / "scene_normalized.glb")
+    metric = read_glb_nodes(out / uid / "scene.glb")
+    for i in range(len(gt)):
+        s = gt[i]
+        o = by_inst[s["inst_id"]]
+        assert o.status == "ok" and o.error is None and o.class_id == s["class_id"]
+        # the canonical mesh: the same face set as the GT's (tokenized) processed mesh
+        v, f = read_ply(out / uid / o.mesh)
+        want = gt.tok.decode(gt._mesh_tokens(s["model_id"]))
+        assert face_key_set(v, f) == face_key_set(*want)
+        assert (o.faces, o.vertices, o.tokens) == (len(f), len(v), len(s["tokens"]))
+        # the box: within half a quantization step of the GT corners, and the transform puts the mesh in it
+        corners = np.array(o.corners)
+        assert np.abs(corners - s["corners"]).max() <= step / 2 + 1e-6
+        placed = transform_points(np.array(o.transform), v)
+        box = transform_points(np.array(o.transform), aabb_corners(v.min(0), v.max(0)))  # the mesh's AABB, placed
+        np.testing.assert_allclose(box.mean(0), corners.mean(0), atol=1e-9)
+        assert np.abs(box - corners).max() <= step
+        # one GLB node per object, named index_class; normalized and metric frames agree with the transform
+        name = f"{o.index:03d}_{o.class_name}"
+        np.testing.assert_allclose(nodes[name][0], placed, atol=1e-5)
+        np.testing.assert_allclose(metric[name][0], st.inverse_points(placed), atol=1e-4)
+        ob = rec.objects[o.index]
+        gt_metric = transform_points(rec.wrd2cam_rect @ ob.transform, gt._mesh(ob.model_id).local_corners())
+        assert np.abs(st.inverse_points(corners) - gt_metric).max() <= (step / 2) / st.scale + 1e-5
+    assert sorted(nodes) == sorted(f"{o.index:03d}_{o.class_name}" for o in pred.objects)
+    import cv2
+
+    h, w = rec.image.shape[:2]
+    assert cv2.imread(str(out / uid / "preview.png")).shape == (h, 2 * w + 4, 3)
+
+    # rerunning skips the finished image and leaves its files alone
+    stamp = (out / uid / "prediction.json").stat().st_mtime_ns
+    again = infer(str(run), str(root), str(out), gt_face_counts=True, max_new_tokens=CAP)
+    assert (again["images"]["done"], again["images"]["skipped"]) == (0, 1)
+    assert (out / uid / "prediction.json").stat().st_mtime_ns == stamp and again["coverage"] == 1.0
+
+
+@pytest.mark.slow
+def test_gt_layout_forces_the_quantized_gt_boxes(overfit, tmp_path):
+    root, run, cfg, gt = overfit
+    summary = infer(str(run), str(root), str(tmp_path), layout="gt", gt_face_counts=True, max_new_tokens=CAP)
+    pred = read_prediction(tmp_path / gt[0]["uid"])
+    assert pred.inputs["layout"] == "gt" and summary["coverage"] == 1.0
+    n = cfg.tokenizer.resolution
+    for i in range(len(gt)):
+        s = gt[i]
+        o = next(o for o in pred.objects if o.inst_id == s["inst_id"])
+        np.testing.assert_allclose(o.corners, dequantize(quantize(s["corners"], n), n), atol=1e-6)
+
+
+@pytest.mark.slow
+def test_predicted_masks_carry_the_matched_gt_instance(overfit, tmp_path):
+    root, run, cfg, gt = overfit
+    infer(str(run), str(root), str(tmp_path), masks="pred", gt_face_counts=True, max_new_tokens=CAP)
+    pred = read_prediction(tmp_path / gt[0]["uid"])
+    from pixarmesh.data.dataset import match_pred_masks
+
+    rec = gt.reader.record("test", 0)
+    pm = gt.reader.pred_masks(rec.uid)
+    match = match_pred_masks(pm.masks, {o.inst_id: rec.object_mask(o.inst_id) for o in rec.objects})
+    want = {k: inst for inst, k in match.items()}
+    assert pred.inputs["masks"] == "pred" and len(pred.objects) == len(pm.objects)
+    assert {o.index: o.inst_id for o in pred.objects} == {int(a["index"]): want.get(int(a["index"])) for a in pm.objects}
+
+
+@pytest.mark.slow
+def test_forced_failure_is_recorded_and_counted_in_coverage(overfit, tmp_path, capsys):
+    root, run, cfg, gt = overfit
+    out = tmp_path / "capped"
+    rc = main(["infer", "--checkpoint", str(run / "checkpoints" / "last"), "--data", str(root), "--split", "test",
+               "--subset", "meta/test_scene.jsonl", "--out", str(out), "--max-new-tokens", "5"])
+    assert rc == 0
+    pred = read_prediction(out / gt[0]["uid"])
+    assert len(pred.objects) == 3
+    for o in pred.objects:
+        assert o.status == "failed" and o.error.startswith("hit the max-token cap (5 tokens)")
+        assert o.mesh is None and o.transform is None and o.tokens == 6
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["objects"] == {"total": 3, "ok": 0, "failed": 3, "failed_reasons": {"hit the max-token cap": 3}}
+    assert summary["coverage"] == 0.0 and summary["faces_per_scene"] == 0.0
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["coverage"] == 0.0
+    assert read_glb_nodes(out / gt[0]["uid"] / "scene.glb") == {}
