@@ -17,7 +17,7 @@ An object the data layer could not make a sample of (too few observed points) an
 predictor failed on are both recorded as failed with the reason; an image that cannot be read is
 counted in `summary.json` with its reason and skipped. `summary.json` covers every image of the run
 (done now or found done): images done / skipped / failed, objects ok / failed by reason, coverage,
-seconds per image, faces and vertices per scene.
+seconds per image (reconstruction only, file writing excluded), faces and vertices per scene.
 """
 
 from __future__ import annotations
@@ -163,7 +163,12 @@ def _write_image(folder: Path, rec: ImageRecord, placed: list[PlacedObject], st:
 
 
 def _predict_image(predictor, ds: ObjectDataset, row: int, items: list[tuple[int, int]], split: str,
-                   inputs: dict, folder: Path) -> tuple[ImagePrediction, float]:
+                   inputs: dict, folder: Path) -> ImagePrediction:
+    """Reconstruct one image and write its files (prediction.json is left to the caller).
+
+    `seconds` is the reconstruction's wall time: reading the inputs, building the samples, the
+    predictor and the box fits; writing meshes, GLBs and the preview is not counted.
+    """
     t0 = time.perf_counter()
     rec = ds.reader.record(split, row)
     depth = rec.depth if ds.data.depth == "gt" else ds.reader.pred_depth(rec.uid)
@@ -181,12 +186,13 @@ def _predict_image(predictor, ds: ObjectDataset, row: int, items: list[tuple[int
         pos = positions.get(k)
         placed.append(PlacedObject(k, None if pos is None else rec.objects[pos].inst_id, cid,
                                    f"too few valid points (< data.min_object_points = {ds.data.min_object_points})"))
+    seconds = time.perf_counter() - t0
     objects = _write_image(folder, rec, placed, st)
     return ImagePrediction(
         uid=rec.uid, split=split, inputs=inputs, method=predictor.name, checkpoint=str(predictor.checkpoint),
-        seconds=0.0, objects=objects,
+        seconds=seconds, objects=objects,
         normalization={"centre": np.asarray(st.centre, np.float64).tolist(), "scale": float(st.scale), "yaw": float(st.yaw)},
-    ), t0
+    )
 
 
 def reason_of(error: str) -> str:
@@ -242,8 +248,7 @@ def run_inference(predictor, cfg, split: str, out: str | Path, subset: list[str]
             except PredictionError as e:  # a broken earlier result is redone
                 log.warning("redoing %s: %s", uid, e)
         try:
-            pred, t0 = _predict_image(predictor, ds, row, by_row.get(row, []), split, inputs, folder)
-            pred.seconds = time.perf_counter() - t0
+            pred = _predict_image(predictor, ds, row, by_row.get(row, []), split, inputs, folder)
             write_prediction(folder, pred)
         except (DataError, PredictionError, ValueError, OSError) as e:
             counts["failed"] += 1

@@ -110,3 +110,24 @@ def test_bad_image_is_counted_and_skipped(processed_toy_world, tmp_path):
     (reason,) = summary["images"]["failed_reasons"]
     assert f"{uid}.png: predicted depth not found" in reason
     assert not (tmp_path / "pred" / uid / "prediction.json").exists()
+
+
+def test_objects_without_samples_are_recorded_failed_not_dropped(baseline_run, tmp_path):
+    from pixarmesh.infer.baseline import BaselinePredictor
+    from pixarmesh.infer.loading import inference_config
+    from pixarmesh.infer.runner import run_inference
+
+    root, out, _ = baseline_run
+    reader = PackedReader(root)
+    stats = fit_baseline(reader, root / "processed", "train", points=200)
+    cfg = inference_config(None, root, "gt", "gt", ["data.min_object_points=1000000"])
+    summary = run_inference(BaselinePredictor(stats, "b"), cfg, "test", tmp_path)
+    uid = reader.object_table("test")["uid"][0]
+    pred, full = read_prediction(tmp_path / uid), read_prediction(out / uid)
+    assert [o.status for o in pred.objects] == ["failed"] * len(full.objects)
+    assert all(o.error.startswith("too few valid points") for o in pred.objects)
+    assert [o.inst_id for o in pred.objects] == [o.inst_id for o in full.objects]
+    assert summary["objects"]["failed_reasons"] == {"too few valid points": len(full.objects)}
+    # no sample to take the normalization from: the same fit on the observed depth points
+    np.testing.assert_allclose(pred.normalization["centre"], full.normalization["centre"], atol=1e-5)
+    assert pred.normalization["scale"] == pytest.approx(full.normalization["scale"], rel=1e-5)
