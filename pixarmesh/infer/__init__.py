@@ -2,7 +2,8 @@
 
 - `scene`: one image's objects generated in one batched constrained call, placed by box fit;
 - `baseline`: the reference baseline (class mean box at the observed centroid, class medoid mesh);
-- `runner`: either method over a split, resumable, writing the fixed prediction format;
+- `runner`: either predictor over a split, resumable, writing the fixed prediction format + summary;
+- `prediction`: the prediction.json format (writer and checking reader);
 - `export`: PLY and GLB writing; `preview`: the input image beside a render of the reconstruction;
-- `prediction`: the prediction.json format (writer and reader).
+- `loading`: a checkpoint's model and its run config; `commands`: what `pixarmesh infer` / `baseline` do.
 """
