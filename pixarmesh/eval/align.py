@@ -3,8 +3,9 @@
 The reference protocol: Euler-angle rotation, translation and a uniform scale, optimized with Adam
 (lr 0.05) on the symmetric squared Chamfer loss, from `restarts` random initial yaws (20), for 50
 steps (objects) or 200 (scenes); the restart with the lowest final loss wins. All restarts run as one
-batch. Nearest neighbours are found without gradients (KD-tree on the CPU, chunked `cdist` on CUDA)
-and the loss is differentiated through the matched pairs, which is the gradient of the Chamfer loss.
+batch. Nearest neighbours are found without gradients (KD-trees on the CPU, the target's built once;
+one distance matrix per block of restarts on CUDA) and the loss is differentiated through the matched
+pairs, which is the gradient of the Chamfer loss.
 
 Rotation convention: R = R_y(yaw) @ R_x(pitch) @ R_z(roll); the transform maps x -> s * R x + t.
 """
@@ -46,30 +47,39 @@ def euler_to_matrix(angles: torch.Tensor) -> torch.Tensor:
     return ry @ rx @ rz
 
 
-def _nearest(query: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
-    """(R, Q) index into ref (R, K, 3) of the nearest neighbour of each query (R, Q, 3) point."""
-    if query.is_cuda:
-        out = []
-        for r in range(query.shape[0]):
-            rows = [torch.cdist(query[r, i : i + 4096], ref[r]).argmin(dim=1)
-                    for i in range(0, query.shape[1], 4096)]
-            out.append(torch.cat(rows))
-        return torch.stack(out)
-    q = query.detach().cpu().numpy()
-    k = ref.detach().cpu().numpy()
-    idx = [cKDTree(k[r]).query(q[r], k=1)[1] for r in range(q.shape[0])]
-    return torch.as_tensor(np.stack(idx), device=query.device)
+_DENSE_LIMIT = 16_000_000  # distance-matrix entries per block on the GPU
+
+
+def _nearest_pairs(moved: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Nearest-neighbour indices both ways: (R, N) into target (M, 3), (R, M) into each moved (R, N, 3).
+
+    On CUDA one distance matrix per block of restarts gives both directions; on the CPU (where dense
+    argmins are slower) a KD-tree of the target and one per moved cloud.
+    """
+    r, n, _ = moved.shape
+    m = target.shape[0]
+    if moved.is_cuda:
+        per = max(1, _DENSE_LIMIT // (n * m))
+        fwd, bwd = [], []
+        for i in range(0, r, per):
+            d = torch.cdist(moved[i : i + per], target.expand(min(per, r - i), -1, -1))  # (r', N, M)
+            fwd.append(d.argmin(dim=2))
+            bwd.append(d.argmin(dim=1))
+        return torch.cat(fwd), torch.cat(bwd)
+    q = moved.detach().cpu().numpy()
+    t = target.detach().cpu().numpy()
+    tree = cKDTree(t)
+    fwd = np.stack([tree.query(q[i], k=1)[1] for i in range(r)])
+    bwd = np.stack([cKDTree(q[i]).query(t, k=1)[1] for i in range(r)])
+    return torch.as_tensor(fwd, device=moved.device), torch.as_tensor(bwd, device=moved.device)
 
 
 def _chamfer_per_restart(moved: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """(R,) symmetric squared Chamfer between each moved (R, N, 3) cloud and target (M, 3)."""
-    r = moved.shape[0]
-    tgt = target.expand(r, -1, -1)  # (R, M, 3)
     with torch.no_grad():
-        fwd = _nearest(moved, tgt)  # (R, N)
-        bwd = _nearest(tgt, moved)  # (R, M)
-    d_fwd = (moved - torch.gather(tgt, 1, fwd[..., None].expand(-1, -1, 3))).square().sum(-1).mean(-1)
-    d_bwd = (torch.gather(moved, 1, bwd[..., None].expand(-1, -1, 3)) - tgt).square().sum(-1).mean(-1)
+        fwd, bwd = _nearest_pairs(moved, target)  # (R, N), (R, M)
+    d_fwd = (moved - target[fwd]).square().sum(-1).mean(-1)  # (R,)
+    d_bwd = (torch.gather(moved, 1, bwd[..., None].expand(-1, -1, 3)) - target).square().sum(-1).mean(-1)
     return d_fwd + d_bwd
 
 

@@ -23,7 +23,7 @@ import numpy as np
 from pixarmesh.data.front3d import DataError, PackedReader
 from pixarmesh.data.schema import is_object_class
 from pixarmesh.eval.layout import scene_layout_iou
-from pixarmesh.eval.predictions import ImagePrediction, PredictionSet, read_predictions
+from pixarmesh.eval.predictions import PredictedImage, PredictionSet, read_predictions
 from pixarmesh.eval.protocol import object_metrics, scene_metrics
 from pixarmesh.geometry.boxes import aabb_corners, transform_points
 from pixarmesh.schema import EvalConfig
@@ -75,7 +75,7 @@ def _mean(rows: list[dict], key: str) -> float | None:
     return float(np.mean(vals)) if vals else None
 
 
-def _match(pred: ImagePrediction | None) -> dict[int, object]:
+def _match(pred: PredictedImage | None) -> dict[int, object]:
     """inst_id -> the first ok predicted object standing for it."""
     out = {}
     for o in (pred.objects if pred else []):

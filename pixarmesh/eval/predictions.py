@@ -1,15 +1,13 @@
-"""Reading a prediction folder (what `pixarmesh infer` and `pixarmesh baseline` write).
+"""A prediction folder (what `pixarmesh infer` and `pixarmesh baseline` write) loaded for scoring.
 
-Layout: `DIR/{uid}/prediction.json` per image (written last, so its presence marks a complete image)
-with its objects' canonical meshes under `DIR/{uid}/objects/`. The JSON holds the inputs used, the
-method, the wall time, the scene normalization (normalized = (R_y(yaw) p - centre) * scale, p in the
-gravity frame, metres) and per object: index, the GT `inst_id` it stands for (or null), class,
-status ("ok" / "failed") with the error, the 8 box corners and the canonical -> normalized transform.
+The format and its checking reader live in `pixarmesh.infer.prediction`; this module loads every
+complete image of a folder with its canonical meshes as arrays, and places them in the gravity frame
+(normalized = (R_y(yaw) p - centre) * scale, p in metres). An image whose file is malformed is listed
+in `unreadable` (its objects then count as missing); an object whose mesh cannot be read fails alone.
 """
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -18,11 +16,9 @@ import numpy as np
 from pixarmesh.data.augment import SceneTransform
 from pixarmesh.data.front3d import DataError, read_ply
 from pixarmesh.geometry.boxes import transform_points
+from pixarmesh.infer.prediction import PREDICTION_FILE, PredictionError, read_prediction
 
-__all__ = ["PredictedObject", "ImagePrediction", "PredictionSet", "read_predictions", "PREDICTION_FILE"]
-
-PREDICTION_FILE = "prediction.json"
-
+__all__ = ["PredictedObject", "PredictedImage", "PredictionSet", "read_predictions"]
 
 @dataclass
 class PredictedObject:
@@ -39,7 +35,7 @@ class PredictedObject:
 
 
 @dataclass
-class ImagePrediction:
+class PredictedImage:
     uid: str
     method: str
     inputs: dict
@@ -59,7 +55,7 @@ class ImagePrediction:
 @dataclass
 class PredictionSet:
     root: Path
-    images: dict[str, ImagePrediction]
+    images: dict[str, PredictedImage]
     unreadable: dict[str, str]  # uid -> why its prediction could not be read
 
     @property
@@ -74,50 +70,25 @@ class PredictionSet:
         return {}
 
 
-def _matrix(value, shape, what: str, where: str) -> np.ndarray | None:
-    if value is None:
-        return None
-    a = np.asarray(value, dtype=np.float64)
-    if a.shape != shape or not np.isfinite(a).all():
-        raise ValueError(f"{where}: {what} must be a finite {shape} array, got shape {a.shape}")
-    return a
-
-
-def _read_image(folder: Path) -> ImagePrediction:
-    path = folder / PREDICTION_FILE
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as e:
-        raise ValueError(f"{path}: cannot read ({e})") from None
-    try:
-        norm = data["normalization"]
-        st = SceneTransform(np.asarray(norm["centre"], np.float64), float(norm["scale"]), float(norm.get("yaw", 0.0)))
-        objects = []
-        for o in data["objects"]:
-            where = f"{path} object {o.get('index')}"
-            ok = o["status"] == "ok"
-            corners = _matrix(o.get("corners"), (8, 3), "corners", where)
-            transform = _matrix(o.get("transform"), (4, 4), "transform", where)
-            v = f = None
-            error = o.get("error")
-            if ok:
-                if o.get("mesh") is None or corners is None or transform is None:
-                    raise ValueError(f"{where}: status ok needs mesh, corners and transform")
-                try:
-                    v, f = read_ply(folder / o["mesh"])
-                except DataError as e:  # a missing or empty mesh fails this object, not the image
-                    ok, error, v, f = False, str(e), None, None
-            elif not error:
-                error = "failed (no reason given)"
-            objects.append(PredictedObject(
-                index=int(o["index"]), inst_id=None if o.get("inst_id") is None else int(o["inst_id"]),
-                class_id=int(o["class_id"]), class_name=str(o.get("class_name", "")), ok=ok, error=error,
-                corners=corners, transform=transform, vertices=v, faces=f))
-        return ImagePrediction(uid=str(data["uid"]), method=str(data.get("method", "unknown")),
-                               inputs=dict(data.get("inputs", {})), seconds=float(data.get("seconds", float("nan"))),
-                               normalization=st, objects=objects)
-    except (KeyError, TypeError) as e:
-        raise ValueError(f"{path}: malformed prediction ({type(e).__name__}: {e})") from None
+def _load_image(folder: Path) -> PredictedImage:
+    """One image's prediction (checked by the format's own reader) with its canonical meshes loaded."""
+    p = read_prediction(folder)
+    n = p.normalization
+    objects = []
+    for o in p.objects:
+        ok, error, v, f = o.status == "ok", o.error, None, None
+        if ok:
+            try:
+                v, f = read_ply(folder / o.mesh)
+            except DataError as e:  # an unreadable or empty mesh fails this object, not the image
+                ok, error = False, str(e)
+        objects.append(PredictedObject(
+            index=o.index, inst_id=o.inst_id, class_id=o.class_id, class_name=o.class_name, ok=ok, error=error,
+            corners=None if o.corners is None else np.asarray(o.corners, np.float64),
+            transform=None if o.transform is None else np.asarray(o.transform, np.float64), vertices=v, faces=f))
+    return PredictedImage(uid=p.uid, method=p.method, inputs=dict(p.inputs), seconds=p.seconds,
+                          normalization=SceneTransform(np.asarray(n["centre"], np.float64), n["scale"], n["yaw"]),
+                          objects=objects)
 
 
 def read_predictions(root: str | Path) -> PredictionSet:
@@ -128,8 +99,8 @@ def read_predictions(root: str | Path) -> PredictionSet:
     images, unreadable = {}, {}
     for path in sorted(root.glob(f"*/{PREDICTION_FILE}")):
         try:
-            pred = _read_image(path.parent)
+            pred = _load_image(path.parent)
             images[pred.uid] = pred
-        except ValueError as e:
+        except PredictionError as e:
             unreadable[path.parent.name] = str(e)
     return PredictionSet(root=root, images=images, unreadable=unreadable)
