@@ -255,12 +255,17 @@ def train(cfg: Config, data: TrainingData | None = None, val_data: TrainingData 
                 if writer is not None:
                     for k, v in scalars.items():
                         writer.add_scalar(f"train/{k}", v, done)
+                    _log_line(progress, f"step {done}/{t.max_steps} loss {scalars['loss']:.4f} pose "
+                              f"{scalars['pose_loss']:.4f} mesh {scalars['mesh_loss']:.4f} lr {lr:.2e} "
+                              f"grad {grad_norm:.2f} tok/s {scalars['tokens_per_s']:.0f}")
             val_loss = None
             if val_data is not None and t.val_every > 0 and (done % t.val_every == 0 or done == t.max_steps):
                 val_loss = validate(model, val_data, cfg, dist)
                 if writer is not None:
                     writer.add_scalar("val/loss", val_loss, done)
                 result.history.append({"step": done, "val_loss": val_loss})
+                if dist.is_main:
+                    _log_line(progress, f"step {done}/{t.max_steps} val_loss {val_loss:.4f}")
             if on_step is not None:
                 on_step(done, scalars)
             preempted = _any_rank(flag.requested, dist)
@@ -323,6 +328,14 @@ def _save(ckpts: CheckpointManager, model, optimizer, step: int, dist: DistInfo,
         ckpts.save(step, model.state_dict(), state, metrics=metrics, is_best=is_best)
     if dist.distributed:
         torch.distributed.barrier()
+
+
+def _log_line(progress, text: str) -> None:
+    """One line of the training log on rank 0 (above the progress bar when there is one)."""
+    if progress is not None:
+        progress.write(text)
+    else:
+        print(text, flush=True)
 
 
 def _writer(run_dir: Path):
