@@ -132,14 +132,24 @@ def _add_perception_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--min-mask-pixels", type=int, default=1000, help="drop instance masks with fewer pixels")
 
 
-def _run_config_show(args: argparse.Namespace) -> int:
-    from pixarmesh.config import ConfigError, dump_config, load_config
+class UsageError(Exception):
+    """Bad input the user can fix (a config error, a bad option): printed as `error: ...`, exit code 2."""
+
+
+def _config(args: argparse.Namespace):
+    """The config of `args.config` (None: schema defaults) with `args.overrides`, or UsageError."""
+    from pixarmesh.config import ConfigError, load_config
 
     try:
-        cfg = load_config(args.config, args.overrides)
+        return load_config(args.config, args.overrides)
     except ConfigError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+        raise UsageError(str(e)) from None
+
+
+def _run_config_show(args: argparse.Namespace) -> int:
+    from pixarmesh.config import dump_config
+
+    cfg = _config(args)
     sys.stdout.write(dump_config(cfg, comments=not args.no_comments))
     return 0
 
@@ -147,14 +157,9 @@ def _run_config_show(args: argparse.Namespace) -> int:
 def _run_model_info(args: argparse.Namespace) -> int:
     import json
 
-    from pixarmesh.config import ConfigError, load_config
     from pixarmesh.models.info import model_info
 
-    try:
-        cfg = load_config(args.config, args.overrides)
-    except ConfigError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    cfg = _config(args)
     print(json.dumps(model_info(cfg)))
     return 0
 
@@ -163,13 +168,7 @@ EXIT_PREEMPTED = 3  # `pixarmesh train` stopped by SIGTERM/SIGUSR1 after saving:
 
 
 def _run_train(args: argparse.Namespace) -> int:
-    from pixarmesh.config import ConfigError, load_config
-
-    try:
-        cfg = load_config(args.config, args.overrides)
-    except ConfigError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    cfg = _config(args)
     from pixarmesh.train.trainer import train
 
     result = train(cfg)
@@ -181,13 +180,7 @@ def _run_train(args: argparse.Namespace) -> int:
 
 
 def _run_eval(args: argparse.Namespace) -> int:
-    from pixarmesh.config import ConfigError, load_config
-
-    try:
-        cfg = load_config(args.config, args.overrides)  # no --config: the paper's protocol defaults
-    except ConfigError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    cfg = _config(args)  # without --config: the paper's protocol defaults plus the overrides
     from pixarmesh.data.front3d import DataError
     from pixarmesh.eval.report import run_eval
 
@@ -355,7 +348,11 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 0
-    return int(args.func(args) or 0)
+    try:
+        return int(args.func(args) or 0)
+    except UsageError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -6,7 +6,8 @@ object without an ok prediction is a failure, scored as a collapsed prediction (
 `protocol.py`) and counted against coverage. Per image of the scene subset (`meta/test_scene.jsonl`,
 else every image): the composed scene (every ok prediction, placed in the gravity frame) against the
 GT scene (every GT object placed by `wrd2cam_rect @ transform`): CD, CD-S, F-score; layout box IoU
-with Hungarian matching; faces and vertices per scene; seconds per scene.
+with Hungarian matching of every predicted box (an ok object's placed mesh box, or the box fit of a
+parsed pose whose mesh failed) against the GT boxes; faces and vertices per scene; seconds per scene.
 
 `EvalConfig.skip_failed` reproduces the reference's rule of dropping failed objects from the
 averages; the result then says so (`protocol.skip_failed`).
@@ -123,7 +124,8 @@ def evaluate_predictions(predictions: str | Path | PredictionSet, data_root: str
             placed = [(pred.placed(o), o.faces) for o in pred.objects if o.ok] if pred else []
             row = scene_metrics(placed, [g.placed() for g in gt], cfg, seed=n, device=device)
             ok = [o for o in pred.objects if o.ok] if pred else []
-            pred_corners = np.stack([pred.corners_gravity(o) for o in ok]) if ok else np.zeros((0, 8, 3))
+            boxes = [b for b in (pred.box_gravity(o) for o in pred.objects) if b is not None] if pred else []
+            pred_corners = np.stack(boxes) if boxes else np.zeros((0, 8, 3))
             row["box_iou"] = scene_layout_iou(pred_corners, np.stack([g.corners() for g in gt]))
             row["faces"] = int(sum(len(o.faces) for o in ok))
             row["vertices"] = int(sum(len(o.vertices) for o in ok))

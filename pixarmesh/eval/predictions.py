@@ -15,7 +15,7 @@ import numpy as np
 
 from pixarmesh.data.augment import SceneTransform
 from pixarmesh.data.front3d import DataError, read_ply
-from pixarmesh.geometry.boxes import transform_points
+from pixarmesh.geometry.boxes import aabb_corners, box_corners, box_params, transform_points
 from pixarmesh.infer.prediction import PREDICTION_FILE, PredictionError, read_prediction
 
 __all__ = ["PredictedObject", "PredictedImage", "PredictionSet", "read_predictions"]
@@ -47,9 +47,19 @@ class PredictedImage:
         """(V, 3) the object's canonical vertices placed in the gravity frame (metres)."""
         return self.normalization.inverse_points(transform_points(obj.transform, obj.vertices))
 
-    def corners_gravity(self, obj: PredictedObject) -> np.ndarray:
-        """(8, 3) the object's box corners in the gravity frame (metres)."""
-        return self.normalization.inverse_points(obj.corners)
+    def box_gravity(self, obj: PredictedObject) -> np.ndarray | None:
+        """(8, 3) the object's predicted box in the gravity frame (metres), None without a pose.
+
+        An ok object's box is its mesh's AABB placed by its transform (the box it sits in); an object
+        whose mesh failed but whose pose parsed gets the gravity-aligned box fit of its decoded corners.
+        """
+        if obj.ok:
+            box = transform_points(obj.transform, aabb_corners(obj.vertices.min(axis=0), obj.vertices.max(axis=0)))
+        elif obj.corners is not None:
+            box = box_corners(*box_params(obj.corners))
+        else:
+            return None
+        return self.normalization.inverse_points(box)
 
 
 @dataclass
