@@ -26,8 +26,8 @@ REPO = Path(__file__).resolve().parent.parent
 # The demo's toy world: rooms, image size, and a small shared furniture catalogue
 DEMO_WORLD = {"scenes": 48, "seed": 0, "height": 192, "width": 256, "models_per_class": 2}
 # The evaluation protocol on the CPU (the paper's constants are the defaults of `pixarmesh eval`)
-DEMO_PROTOCOL = ["eval.points_per_mesh=2000", "eval.fit_points=1000", "eval.restarts=8",
-                 "eval.object_steps=30", "eval.scene_steps=60"]
+DEMO_PROTOCOL = ["eval.points_per_mesh=1500", "eval.fit_points=800", "eval.restarts=6",
+                 "eval.object_steps=25", "eval.scene_steps=40"]
 # Metrics where lower is better; every other compared metric is higher-is-better
 _LOWER_IS_BETTER = {("object", "cd"), ("scene", "cd"), ("scene", "cd_s")}
 _COMPARED = [("object", "cd"), ("object", "f_score"), ("scene", "cd"), ("scene", "cd_s"), ("scene", "f_score"),

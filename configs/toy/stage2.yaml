@@ -1,5 +1,5 @@
 # Demo stage 2: full pose + mesh sequence, initialized from the demo's stage-1 weights.
-base: tiny.yaml
+base: demo.yaml
 train:
   stage: 2
   run_dir: runs/demo/stage2

@@ -1,0 +1,20 @@
+# The demo's model and schedule on the CPU: the tiny preset widened where a 2-core machine can afford
+# it in the demo's 15-minute budget (both stages together ~9 minutes).
+base: tiny.yaml
+model:
+  encoder_width: 128
+  num_latents: 32
+  latent_dim: 32
+  n_layer: 4
+  n_embd: 128
+train:
+  global_batch_size: 8
+  micro_batch_size: 8
+  lr: 3e-3
+  min_lr: 3e-4
+  warmup_steps: 30
+  log_every: 50
+  val_every: 200
+  save_every: 200
+data:
+  num_workers: 1
