@@ -15,6 +15,7 @@ import numpy as np
 
 from pixarmesh.data.augment import SceneTransform
 from pixarmesh.data.front3d import DataError, read_ply
+from pixarmesh.eval.protocol import has_area
 from pixarmesh.geometry.boxes import aabb_corners, box_corners, box_params, transform_points
 from pixarmesh.infer.prediction import PREDICTION_FILE, PredictionError, read_prediction
 
@@ -92,6 +93,8 @@ def _load_image(folder: Path) -> PredictedImage:
                 v, f = read_ply(folder / o.mesh)
             except DataError as e:  # an unreadable or empty mesh fails this object, not the image
                 ok, error = False, str(e)
+            if ok and not has_area(v, f):
+                ok, error, v, f = False, "mesh has no area (all faces degenerate)", None, None
         objects.append(PredictedObject(
             index=o.index, inst_id=o.inst_id, class_id=o.class_id, class_name=o.class_name, ok=ok, error=error,
             corners=None if o.corners is None else np.asarray(o.corners, np.float64),

@@ -25,7 +25,7 @@ from pixarmesh.eval.metrics import chamfer_distance, chamfer_one_way, f_score
 from pixarmesh.geometry.boxes import transform_points
 from pixarmesh.schema import EvalConfig
 
-__all__ = ["sample_surface", "normalize_cloud", "object_metrics", "scene_metrics", "oriented_box_volume"]
+__all__ = ["sample_surface", "has_area", "normalize_cloud", "object_metrics", "scene_metrics", "oriented_box_volume"]
 
 Mesh = tuple[np.ndarray, np.ndarray]  # (vertices (V, 3), faces (F, 3))
 
@@ -36,6 +36,15 @@ def sample_surface(vertices: np.ndarray, faces: np.ndarray, count: int, seed: in
     if len(mesh.faces) == 0 or mesh.area <= 0:
         raise ValueError("cannot sample a mesh without area")
     return np.asarray(trimesh.sample.sample_surface(mesh, count, seed=seed)[0], dtype=np.float64)
+
+
+def has_area(vertices: np.ndarray, faces: np.ndarray) -> bool:
+    """True when the mesh has at least one face of positive area (so it can be sampled)."""
+    if faces is None or len(faces) == 0:
+        return False
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces, np.int64)
+    return bool((np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1) > 0).any())
 
 
 def normalize_cloud(points: np.ndarray) -> np.ndarray:
@@ -75,7 +84,7 @@ def _settings(cfg: EvalConfig, steps: int, seed: int) -> AlignSettings:
 def object_metrics(pred: Mesh | None, gt: Mesh, cfg: EvalConfig, seed: int = 0, device=None) -> dict:
     """CD / F-score of one predicted canonical mesh against its GT (None: a failed prediction)."""
     gt_pts = normalize_cloud(sample_surface(*gt, cfg.points_per_mesh, seed=cfg.seed + seed))
-    if pred is None:
+    if pred is None or not has_area(*pred):  # a generated mesh whose faces are all degenerate fails too
         return _failed(gt_pts, cfg, one_way=False)
     pred_pts = normalize_cloud(sample_surface(*pred, cfg.points_per_mesh, seed=cfg.seed + seed + 1))
     rng = np.random.default_rng([cfg.seed, seed])
@@ -98,7 +107,7 @@ def _compose(meshes: list[Mesh]) -> Mesh:
 def scene_metrics(pred: list[Mesh], gt: list[Mesh], cfg: EvalConfig, seed: int = 0, device=None) -> dict:
     """CD / CD-S / F-score of a composed predicted scene against the GT scene (meshes in any frames)."""
     gt_pts = sample_surface(*_compose(gt), cfg.points_per_mesh, seed=cfg.seed + seed)
-    pred = [m for m in pred if m is not None and len(m[1])]
+    pred = [m for m in pred if m is not None and has_area(*m)]
     if not pred:
         return _failed(gt_pts, cfg, one_way=True)
     pred_pts = sample_surface(*_compose(pred), cfg.points_per_mesh, seed=cfg.seed + seed + 1)

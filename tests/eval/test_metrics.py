@@ -116,3 +116,16 @@ def test_scene_metrics_recover_a_scaled_shifted_scene():
     missing_one = scene_metrics(pred[:1], gt, cfg)
     assert missing_one["f_score"] < res["f_score"]
     assert scene_metrics([], gt, cfg)["f_score"] == 0.0
+
+
+def test_a_prediction_without_area_fails_instead_of_crashing():
+    from pixarmesh.eval.protocol import has_area, object_metrics, scene_metrics
+
+    cfg = _small_protocol()
+    box = trimesh.creation.box()
+    flat = (np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0.0]]), np.array([[0, 1, 2]]))  # collinear: no area
+    assert not has_area(*flat) and has_area(box.vertices, box.faces)
+    res = object_metrics(flat, (box.vertices, box.faces), cfg)
+    assert res["failed"] and res["f_score"] == 0.0
+    scene = scene_metrics([flat, (box.vertices, box.faces)], [(box.vertices, box.faces)], cfg)
+    assert not scene["failed"] and scene["f_score"] > 50  # the degenerate object is left out of the scene
