@@ -1,5 +1,5 @@
 # The demo's model and schedule on the CPU: the tiny preset widened where a 2-core machine can afford
-# it in the demo's 15-minute budget (both stages together ~9 minutes).
+# it in the demo's 15-minute budget (both stages together ~9 minutes on 2 cores).
 base: tiny.yaml
 model:
   encoder_width: 128
