@@ -3,6 +3,12 @@
 from __future__ import annotations
 
 import pytest
+from hypothesis import settings
+
+# Property tests draw the same examples on every run (no example database, no fresh randomness), so
+# CI cannot fail on a case a local run never saw; widen max_examples locally to hunt for new cases.
+settings.register_profile("pixarmesh", derandomize=True, database=None, deadline=None)
+settings.load_profile("pixarmesh")
 
 
 def pytest_collection_modifyitems(config, items):

@@ -73,9 +73,10 @@ def test_fit_recovers_pose_from_quantized_corners(yaw, size, center, seed):
     noisy = dequantize(quantize(scene, n), n)  # what the pose tokens give back
     fit = fit_box_transform(local, noisy)
     step = bin_size(n)
-    assert np.abs(transform_points(fit, local) - scene).max() <= step
-    assert np.abs(transform_points(fit, mid[None]) - center).max() <= step / 2
-    assert np.abs(np.linalg.norm(fit[:3, :3], axis=0) - scales).max() <= step / (hi - lo).min()
+    eps = 1e-12  # the centre bound is exact (mean of errors <= step / 2): allow float rounding
+    assert np.abs(transform_points(fit, local) - scene).max() <= step + eps
+    assert np.abs(transform_points(fit, mid[None]) - center).max() <= step / 2 + eps
+    assert np.abs(np.linalg.norm(fit[:3, :3], axis=0) - scales).max() <= step / (hi - lo).min() + eps
     d_yaw = np.angle(np.exp(1j * (np.arctan2(-fit[2, 0], fit[0, 0]) - yaw)))
     assert abs(d_yaw) <= 2 * step / min(size)
     # a true similarity: R_y(θ) · diag(s) with orthonormal R
