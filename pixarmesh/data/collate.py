@@ -12,19 +12,17 @@ one entry of `images`, `scene_points`, `scene_uv` and `normalization`:
 - lists `uid`, `inst_id`, `class_id`, `model_id` (per object) and `normalization` (per image:
   {"centre": (3,), "scale", "yaw"}, normalized = (R_y(yaw) p - centre) * scale).
 
-`LengthBucketSampler` yields batches of indices with similar token lengths (less padding),
-deterministic per (seed, epoch).
+Length-aware batching (which samples go into which micro-batch) is `pixarmesh.data.batching`.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 
 import numpy as np
 
 from pixarmesh.tokenizers.sequence import TokenType
 
-__all__ = ["collate_objects", "LengthBucketSampler"]
+__all__ = ["collate_objects"]
 
 
 def collate_objects(samples: list[dict], pad_id: int) -> dict:
@@ -68,42 +66,3 @@ def collate_objects(samples: list[dict], pad_id: int) -> dict:
     if all("object_normals" in s for s in samples):
         batch["object_normals"] = torch.from_numpy(np.stack([s["object_normals"] for s in samples]).astype(np.float32))
     return batch
-
-
-class LengthBucketSampler:
-    """Batches of indices grouped by length: shuffle, sort within pools of `pool_batches` batches, shuffle batches.
-
-    Every index appears exactly once per epoch (the last batch may be short unless `drop_last`).
-    """
-
-    def __init__(self, lengths, batch_size: int, seed: int = 0, pool_batches: int = 50, drop_last: bool = False):
-        if batch_size < 1:
-            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-        self.lengths = np.asarray(lengths, np.int64)
-        self.batch_size = batch_size
-        self.seed = seed
-        self.pool = max(1, pool_batches) * batch_size
-        self.drop_last = drop_last
-        self.epoch = 0
-
-    def set_epoch(self, epoch: int) -> None:
-        self.epoch = int(epoch)
-
-    def batches(self) -> list[np.ndarray]:
-        rng = np.random.default_rng([self.seed, self.epoch, 2])
-        order = rng.permutation(len(self.lengths))
-        out = []
-        for start in range(0, len(order), self.pool):
-            pool = order[start : start + self.pool]
-            pool = pool[np.argsort(self.lengths[pool], kind="stable")]
-            out += [pool[i : i + self.batch_size] for i in range(0, len(pool), self.batch_size)]
-        if self.drop_last:
-            out = [b for b in out if len(b) == self.batch_size]
-        return [out[i] for i in rng.permutation(len(out))]
-
-    def __iter__(self) -> Iterator[list[int]]:
-        return iter([b.tolist() for b in self.batches()])
-
-    def __len__(self) -> int:
-        n = len(self.lengths)
-        return n // self.batch_size if self.drop_last else -(-n // self.batch_size)

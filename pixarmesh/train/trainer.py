@@ -40,7 +40,7 @@ from pixarmesh.train.checkpoint import CheckpointManager, load_state_into, read_
 from pixarmesh.train.distributed import DistInfo, cleanup_distributed, init_distributed
 from pixarmesh.train.optim import build_optimizer, lr_at, set_lr
 from pixarmesh.train.preemption import PreemptionFlag
-from pixarmesh.train.sampler import BatchPlan, micro_batches, padding_fraction
+from pixarmesh.data.batching import BatchPlan, micro_batches, padding_fraction
 
 __all__ = ["TrainingData", "ObjectTrainingData", "TrainResult", "train", "micro_seed", "validate"]
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from pixarmesh.data.augment import fit_scene_transform, jitter_depth
-from pixarmesh.data.collate import LengthBucketSampler, collate_objects
+from pixarmesh.data.collate import collate_objects
 from pixarmesh.data.dataset import ObjectDataset
 from pixarmesh.data.front3d import PackedReader
 from pixarmesh.data.schema import DEPTH_STEP
@@ -215,22 +215,6 @@ def test_collate_shares_images_and_pads(processed_toy_world):
         assert batch["attention_mask"][i].sum() == n
     assert batch["object_points"].shape == (len(samples), SMALL["object_points"], 3)
     assert batch["tokens"].dtype.is_floating_point is False and str(batch["types"].dtype) == "torch.int8"
-
-
-def test_length_bucket_sampler_covers_everything_and_groups_lengths():
-    rng = np.random.default_rng(0)
-    lengths = rng.integers(30, 3000, 1000)
-    s = LengthBucketSampler(lengths, 16, seed=1, pool_batches=20)
-    batches = list(s)
-    flat = sorted(i for b in batches for i in b)
-    assert flat == list(range(1000)) and len(batches) == len(s)
-    pad = sum(len(b) * lengths[b].max() - lengths[b].sum() for b in batches)
-    rnd = [rng.permutation(1000)[i : i + 16] for i in range(0, 1000, 16)]
-    pad_random = sum(len(b) * lengths[b].max() - lengths[b].sum() for b in rnd)
-    assert pad < pad_random / 5
-    assert list(s) == batches  # deterministic per (seed, epoch)
-    s.set_epoch(1)
-    assert list(s) != batches
 
 
 def test_scene_transform_round_trip_and_shift_clipping():

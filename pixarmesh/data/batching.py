@@ -1,5 +1,8 @@
 """Deterministic, length-aware batch order: which samples each rank sees at each optimizer step.
 
+The trainer uses it; it lives in the data layer because it is a property of the data order, not of
+the optimization.
+
 The order is a pure function of (seed, step): epoch e is a permutation of the dataset seeded by
 (seed, e), cut into global batches of `global_batch` samples; global batch k of the run is batch
 k mod per_epoch of epoch k // per_epoch. Resuming at step s therefore needs nothing but s, and the

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pixarmesh.train.sampler import BatchPlan, global_batch_indices, micro_batches, padding_fraction
+from pixarmesh.data.batching import BatchPlan, global_batch_indices, micro_batches, padding_fraction
 
 
 def test_each_epoch_is_a_permutation_and_steps_are_reproducible():
