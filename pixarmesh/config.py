@@ -254,7 +254,7 @@ def _coerce(value: Any, tp: Any) -> Any:
             return tuple(_coerce(v, args[0]) for v in value)
         if len(value) != len(args):
             raise _Mismatch
-        return tuple(_coerce(v, a) for v, a in zip(value, args))
+        return tuple(_coerce(v, a) for v, a in zip(value, args, strict=True))
     if origin is list:
         (arg,) = typing.get_args(tp) or (Any,)
         if not isinstance(value, (list, tuple)):

@@ -98,9 +98,12 @@ def run_demo(out: str | Path = "runs/demo", data: str | Path = "data/toy") -> in
     print("\nModel versus baseline (same inputs):")
     wins = 0
     rows = compare_to_baseline(metrics)
+
+    def fmt(x: float | None) -> str:
+        return "—" if x is None else f"{x:.4g}"
+
     for inputs, name, a, b, better in rows:
         wins += better
-        fmt = (lambda x: "—" if x is None else f"{x:.4g}")
         print(f"  [{'better' if better else 'NOT better'}] {inputs:22s} {name:16s} model {fmt(a):>9s}  baseline {fmt(b):>9s}")
     print(f"\nThe model beats the baseline on {wins} of {len(rows)} comparisons.")
     print(f"Scenes (GLB, preview PNG): {out}/infer_pred/*/ and {out}/infer_gt/*/; "

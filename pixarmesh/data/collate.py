@@ -17,7 +17,6 @@ Length-aware batching (which samples go into which micro-batch) is `pixarmesh.da
 
 from __future__ import annotations
 
-
 import numpy as np
 
 from pixarmesh.tokenizers.sequence import TokenType

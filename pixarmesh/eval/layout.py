@@ -28,7 +28,7 @@ def match_boxes(pred: np.ndarray, gt: np.ndarray) -> tuple[list[tuple[int, int]]
     if ious.size == 0:
         return [], ious
     rows, cols = linear_sum_assignment(-ious)
-    return [(int(r), int(c)) for r, c in zip(rows, cols)], ious
+    return [(int(r), int(c)) for r, c in zip(rows, cols, strict=True)], ious
 
 
 def scene_layout_iou(pred: np.ndarray, gt: np.ndarray) -> float:

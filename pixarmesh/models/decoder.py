@@ -30,8 +30,8 @@ import math
 from dataclasses import dataclass
 
 import torch
-import torch.utils.checkpoint
 import torch.nn.functional as F
+import torch.utils.checkpoint
 from torch import nn
 
 from pixarmesh.tokenizers.sequence import MESH_SEGMENT, POSE_SEGMENT

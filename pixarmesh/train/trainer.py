@@ -35,12 +35,12 @@ import torch
 from torch.nn.parallel import DistributedDataParallel
 
 from pixarmesh.config import config_to_dict, save_config
+from pixarmesh.data.batching import BatchPlan, micro_batches, padding_fraction
 from pixarmesh.schema import Config
 from pixarmesh.train.checkpoint import CheckpointManager, load_state_into, read_weights
 from pixarmesh.train.distributed import DistInfo, cleanup_distributed, init_distributed
 from pixarmesh.train.optim import build_optimizer, lr_at, set_lr
 from pixarmesh.train.preemption import PreemptionFlag
-from pixarmesh.data.batching import BatchPlan, micro_batches, padding_fraction
 
 __all__ = ["TrainingData", "ObjectTrainingData", "TrainResult", "train", "micro_seed", "validate"]
 
@@ -308,7 +308,7 @@ def _reduce(values: dict, dist: DistInfo) -> dict:
         return values
     t = torch.tensor(list(values.values()), device=dist.device, dtype=torch.float64)
     torch.distributed.all_reduce(t)
-    return dict(zip(values, (t / dist.world_size).tolist()))
+    return dict(zip(values, (t / dist.world_size).tolist(), strict=True))
 
 
 def _any_rank(flag: bool, dist: DistInfo) -> bool:

@@ -15,7 +15,7 @@ def test_each_epoch_is_a_permutation_and_steps_are_reproducible():
     assert len(set(seen.tolist())) == 96  # no repeats inside an epoch, the tail of 7 is dropped
     e1 = [global_batch_indices(plan, s)[1] for s in range(12, 24)]
     assert all(global_batch_indices(plan, 12 + i)[0] == 1 for i in range(12))
-    assert not all(np.array_equal(a, b) for a, b in zip(e1, [global_batch_indices(plan, s)[1] for s in range(12)]))
+    assert not all(np.array_equal(a, b) for a, b in zip(e1, [global_batch_indices(plan, s)[1] for s in range(12)], strict=True))
     assert np.array_equal(global_batch_indices(plan, 17)[1], global_batch_indices(plan, 17)[1])
 
 

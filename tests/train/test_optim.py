@@ -24,7 +24,7 @@ def test_schedule_warmup_then_cosine():
     quarter = 1e-5 + 0.5 * (1 + math.cos(math.pi * 0.25)) * 9e-5
     assert lr_at(500 + 7500, cfg) == pytest.approx(quarter)
     lrs = [lr_at(s, cfg) for s in range(500, 30500, 100)]
-    assert all(a >= b for a, b in zip(lrs, lrs[1:]))
+    assert all(a >= b for a, b in zip(lrs[:-1], lrs[1:], strict=True))
 
 
 def test_decay_only_on_matrices():

@@ -14,8 +14,8 @@ import torch.multiprocessing as mp
 from pixarmesh.config import load_config
 from pixarmesh.tokenizers import build_tokenizer
 from pixarmesh.train.checkpoint import WeightLoadError, read_weights
-from pixarmesh.train.trainer import train
 from pixarmesh.train.synthetic import SyntheticObjects
+from pixarmesh.train.trainer import train
 
 REPO = Path(__file__).resolve().parents[2]
 os.environ["PIXARMESH_NO_PROGRESS"] = "1"
