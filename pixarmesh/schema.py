@@ -115,6 +115,7 @@ class TrainConfig:
     seed: int = param(0, "seed for weights, data order and augmentation")
     log_every: int = param(10, "steps between logged scalars")
     val_every: int = param(1000, "steps between validation passes")
+    val_samples: int = param(4, "validation objects generated at each validation pass and written as OBJ beside their GT")
     save_every: int = param(1000, "steps between checkpoints")
     keep_last: int = param(3, "step checkpoints kept besides last and best")
     compile: bool = param(False, "wrap the model in torch.compile")

@@ -42,7 +42,7 @@ from pixarmesh.train.distributed import DistInfo, cleanup_distributed, init_dist
 from pixarmesh.train.optim import build_optimizer, lr_at, set_lr
 from pixarmesh.train.preemption import PreemptionFlag
 
-__all__ = ["TrainingData", "ObjectTrainingData", "TrainResult", "train", "micro_seed", "validate"]
+__all__ = ["TrainingData", "ObjectTrainingData", "TrainResult", "train", "micro_seed", "validate", "write_val_samples"]
 
 
 class TrainingData(Protocol):
@@ -266,6 +266,8 @@ def train(cfg: Config, data: TrainingData | None = None, val_data: TrainingData 
                 result.history.append({"step": done, "val_loss": val_loss})
                 if dist.is_main:
                     _log_line(progress, f"step {done}/{t.max_steps} val_loss {val_loss:.4f}")
+                    if t.val_samples > 0:
+                        write_val_samples(model, val_data, cfg, tokenizer, dist, run_dir / "samples" / f"step_{done:08d}")
             if on_step is not None:
                 on_step(done, scalars)
             preempted = _any_rank(flag.requested, dist)
@@ -300,6 +302,60 @@ def validate(model: torch.nn.Module, data: TrainingData, cfg: Config, dist: Dist
         with _autocast(cfg, dist.device):
             losses.append(float(model(_to_device(batch, dist.device))["loss"]))
     return float(np.mean(losses)) if losses else float("nan")
+
+
+# the 12 triangles of a box whose 8 corners are in the DESIGN corner order (see geometry/boxes.py)
+_BOX_FACES = np.array([[0, 1, 2], [0, 2, 3], [4, 6, 5], [4, 7, 6], [0, 5, 1], [0, 4, 5],
+                       [3, 2, 6], [3, 6, 7], [0, 3, 7], [0, 7, 4], [1, 5, 6], [1, 6, 2]])
+
+
+def _write_obj(path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:
+    from pixarmesh.io import atomic_write_text
+
+    lines = [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in np.asarray(vertices, np.float64)]
+    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in np.asarray(faces, np.int64)]
+    atomic_write_text(path, "\n".join(lines) + "\n")
+
+
+@torch.no_grad()
+def write_val_samples(model: torch.nn.Module, data: TrainingData, cfg: Config, tokenizer, dist: DistInfo,
+                      out: Path) -> list[Path]:
+    """Generate the first `train.val_samples` validation objects; write OBJs beside their GT.
+
+    Per object k: `{k:02d}_box_pred.obj` / `_box_gt.obj` (the pose as a box in the normalized scene
+    frame) and, in stage 2, `{k:02d}_mesh_pred.obj` / `_mesh_gt.obj` (the canonical mesh). A generation
+    that failed writes `{k:02d}_error.txt` with its reason instead of the prediction.
+    """
+    from pixarmesh.io import atomic_write_text
+    from pixarmesh.models.generate import SamplingConfig, generate_objects
+    from pixarmesh.tokenizers.sequence import parse_object_sequence
+
+    model.eval()
+    n = min(cfg.train.val_samples, len(data))
+    samples = [data.sample(i, 0) for i in range(n)]
+    batch = data.collate(samples)
+    stage1 = cfg.train.stage == 1
+    out_objects = generate_objects(model, _to_device(batch, dist.device), tokenizer,
+                                   SamplingConfig(max_new_tokens=cfg.model.max_seq_len - 1), stage1=stage1)
+    written = []
+    for k, (gen, sample) in enumerate(zip(out_objects, samples, strict=True)):
+        tokens = np.asarray(sample["tokens"])
+        want = parse_object_sequence(tokenizer, tokens, stage1=stage1)
+        pairs = [("box_gt", want.corners, _BOX_FACES)]
+        if gen.corners is not None:
+            pairs.append(("box_pred", gen.corners, _BOX_FACES))
+        if not stage1:
+            pairs.append(("mesh_gt", *tokenizer.decode(want.mesh_tokens)))
+            if gen.vertices is not None:
+                pairs.append(("mesh_pred", gen.vertices, gen.faces))
+        for name, v, f in pairs:
+            path = out / f"{k:02d}_{name}.obj"
+            _write_obj(path, v, f)
+            written.append(path)
+        if gen.error:
+            atomic_write_text(out / f"{k:02d}_error.txt", gen.error + "\n")
+    model.train()
+    return written
 
 
 def _reduce(values: dict, dist: DistInfo) -> dict:

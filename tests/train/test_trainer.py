@@ -7,6 +7,7 @@ import signal
 import socket
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 import torch.multiprocessing as mp
@@ -112,3 +113,25 @@ def test_stage2_starts_from_stage1_weights_strictly(tmp_path):
         "tokenizer.resolution=16", f"train.init_from={tmp_path / 's1'}"])
     with pytest.raises(WeightLoadError, match="shape mismatch"):
         train(wider, data2, tokenizer=tok)
+
+
+def test_validation_writes_generated_objects_beside_their_gt(tmp_path):
+    import trimesh
+
+    from pixarmesh.geometry.mesh import face_key_set
+    from pixarmesh.tokenizers.sequence import parse_object_sequence
+
+    cfg = tiny_cfg(tmp_path / "v", max_steps=2, val_every=2, val_samples=2)
+    tok, data = data_for(cfg)
+    train(cfg, data, val_data=data, tokenizer=tok)
+    out = tmp_path / "v" / "samples" / "step_00000002"
+    for k in range(2):
+        want = parse_object_sequence(tok, data.sample(k, 0)["tokens"].numpy())
+        box = trimesh.load(out / f"{k:02d}_box_gt.obj", process=False)
+        assert len(box.faces) == 12 and np.allclose(box.vertices, want.corners, atol=1e-6)
+        assert abs(box.volume) > 0  # a closed box, not a jumble of corners
+        mesh = trimesh.load(out / f"{k:02d}_mesh_gt.obj", process=False)
+        v, f = tok.decode(want.mesh_tokens)
+        assert face_key_set(np.round(mesh.vertices, 5), mesh.faces) == face_key_set(np.round(v, 5), f)
+        # the prediction of an untrained model: written when it parsed, else its reason
+        assert (out / f"{k:02d}_mesh_pred.obj").exists() or (out / f"{k:02d}_error.txt").exists()
