@@ -85,6 +85,7 @@ class ModelConfig:
     encoder_ff_ratio: float = param(4.0, "GEGLU hidden width / encoder_width in the point encoder blocks")
     context_heads: int = param(4, "attention heads of the context aggregator (on latent_dim channels)")
     face_count_dropout: float = param(0.1, "prefix only: training probability of replacing the face count by 0 = unknown")
+    coordinate_init: bool = param(False, "start coordinate tokens' embedding and output rows from sine codes of their positions (helps short CPU runs; the paper: off)")
 
     def validate(self) -> None:
         for name in ("encoder_width", "n_embd"):

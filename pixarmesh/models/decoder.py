@@ -29,11 +29,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 import torch.utils.checkpoint
 from torch import nn
 
+from pixarmesh.models.coordinate_codes import coordinate_codes
 from pixarmesh.tokenizers.sequence import MESH_SEGMENT, POSE_SEGMENT
 
 __all__ = ["DecoderSpec", "Decoder", "KVCache", "segment_losses"]
@@ -260,6 +262,24 @@ class Decoder(nn.Module):
                 nn.init.zeros_(m.bias)
         elif isinstance(m, nn.Embedding):
             nn.init.normal_(m.weight, mean=0.0, std=0.02)
+
+    @torch.no_grad()
+    def init_coordinate_rows(self, groups: list[tuple[np.ndarray, np.ndarray]]) -> None:
+        """Overwrite the embedding and output rows of coordinate tokens with codes of their values.
+
+        `groups`: the tokenizer's `coordinate_groups()`, [(ids (n,), values (n, k) in [-1, 1])].
+        """
+        d = self.spec.n_embd
+        for ids, values in groups:
+            ids = torch.as_tensor(np.asarray(ids), dtype=torch.long)
+            values = np.asarray(values, dtype=np.float64)
+            if ids.ndim != 1 or values.shape[0] != ids.shape[0] or int(ids.max()) >= self.spec.vocab_size:
+                raise ValueError(f"coordinate group of {ids.shape[0]} ids does not fit {values.shape[0]} values "
+                                 f"or the vocabulary of {self.spec.vocab_size}")
+            bins = max(len(np.unique(values[:, a])) for a in range(values.shape[1]))
+            code = coordinate_codes(torch.from_numpy(values), d, bins).to(self.wte.weight)  # (n, d)
+            self.wte.weight[ids] = code
+            self.lm_head.weight[ids] = code
 
     # --- condition -------------------------------------------------------------------------------
     def face_index(self, num_faces: torch.Tensor | None, batch: int, device) -> torch.Tensor:

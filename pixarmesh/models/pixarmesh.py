@@ -24,7 +24,7 @@ __all__ = ["PixARMesh", "build_model"]
 
 class PixARMesh(nn.Module):
     def __init__(self, model_cfg, vocab_size: int, pad_id: int, point_normals: bool = False,
-                 pretrained_image_encoder: bool = True):
+                 pretrained_image_encoder: bool = True, coordinate_groups: list | None = None):
         super().__init__()
         m = model_cfg
         self.cfg = m
@@ -43,6 +43,10 @@ class PixARMesh(nn.Module):
             max_seq_len=m.max_seq_len, cond_dim=m.latent_dim, num_cond=m.num_latents,
             conditioning=m.conditioning, mlp=m.mlp, mlp_ratio=m.mlp_ratio, max_faces=m.max_faces,
             face_count_dropout=m.face_count_dropout, dropout=m.dropout, pad_id=pad_id))
+        if m.coordinate_init:
+            if coordinate_groups is None:
+                raise ValueError("model.coordinate_init needs the tokenizer's coordinate_groups()")
+            self.decoder.init_coordinate_rows(coordinate_groups)
 
     def _apply(self, fn, *args, **kwargs):
         super()._apply(fn, *args, **kwargs)
@@ -100,4 +104,5 @@ def build_model(cfg, tokenizer=None, pretrained_image_encoder: bool = True) -> P
 
         tokenizer = tokenizer_from_config(cfg.tokenizer)
     return PixARMesh(cfg.model, tokenizer.vocab_size, tokenizer.pad_id, point_normals=cfg.data.point_normals,
-                     pretrained_image_encoder=pretrained_image_encoder)
+                     pretrained_image_encoder=pretrained_image_encoder,
+                     coordinate_groups=tokenizer.coordinate_groups() if cfg.model.coordinate_init else None)

@@ -57,6 +57,15 @@ class MeshTokenizer(ABC):
     def pose_token_sets(self) -> list[np.ndarray]:
         """For each of the `pose_length` positions, the ids allowed there."""
 
+    # --- what the tokens stand for -----------------------------------------------------------------
+    @abstractmethod
+    def coordinate_groups(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Tokens that stand for a position: one (ids (n,), values (n, k) in [-1, 1]) pair per kind.
+
+        The model can start these tokens' embeddings from codes of their values
+        (`model.coordinate_init`), so that nearby positions begin with nearby embeddings.
+        """
+
     # --- grammar ----------------------------------------------------------------------------------
     @abstractmethod
     def add_mesh_grammar(self, builder: GrammarBuilder, done: int) -> int:

@@ -122,6 +122,11 @@ class EdgeRunnerTokenizer(MeshTokenizer):
             return None
         return dequantize(c.reshape(8, 3), self.resolution)
 
+    def coordinate_groups(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """One group: every coordinate token with its bin centre (k = 1; the axis is the position's)."""
+        bins = np.arange(self.resolution)
+        return [(bins + self.coord_offset, dequantize(bins, self.resolution)[:, None])]
+
     def pose_token_sets(self) -> list[np.ndarray]:
         coords = self.coordinate_ids()
         return [coords] * self.pose_length

@@ -52,6 +52,10 @@ class SoupTokenizer(MeshTokenizer):
     def pose_token_sets(self):
         return [np.arange(COORD0, self.vocab_size)] * self.pose_length
 
+    def coordinate_groups(self):
+        bins = np.arange(self.resolution)
+        return [(bins + COORD0, dequantize(bins, self.resolution)[:, None])]
+
     def add_mesh_grammar(self, b, done):
         coords = np.arange(COORD0, self.vocab_size)
         states = [b.state(f"c{i}") for i in range(9)]
