@@ -61,6 +61,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--width", type=int, default=648, help="image width in pixels")
     p.add_argument("--models-per-class", type=int, default=None,
                    help="furniture models per class shared by all rooms (default: max(2, ceil(scenes / 4)))")
+    p.add_argument("--test-scenes", type=int, default=None, help="scenes in the test split (default ~20 %%)")
+    p.add_argument("--val-scenes", type=int, default=None, help="scenes in the val split (default ~10 %%)")
     p.set_defaults(func=_run_make_toy_data)
 
     p = sub.add_parser("preprocess", help="high-poly meshes -> artist-compatible meshes + records (merge, planar + quadric decimation, Hausdorff selection)")
@@ -208,7 +210,8 @@ def _run_make_toy_data(args: argparse.Namespace) -> int:
 
     try:
         summary = generate_toy_world(args.out, args.scenes, args.seed, args.height, args.width,
-                                     models_per_class=args.models_per_class)
+                                     models_per_class=args.models_per_class, test_scenes=args.test_scenes,
+                                     val_scenes=args.val_scenes)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -249,3 +249,18 @@ def test_models_per_class_sets_the_shared_catalogue(tmp_path):
         f"{e.model_id}.ply" for entries in make_catalog(3, 4, 1).values() for e in entries)
     with pytest.raises(ValueError, match="models_per_class"):
         make_catalog(0, 4, 0)
+
+
+def test_split_sizes_default_and_explicit():
+    assert split_of_scenes(10) == ["train"] * 7 + ["val"] + ["test"] * 2
+    assert split_of_scenes(2) == ["train", "train"]
+    assert split_of_scenes(10, test=3, val=0) == ["train"] * 7 + ["test"] * 3
+    assert split_of_scenes(10, test=1) == ["train"] * 8 + ["val"] + ["test"]
+    with pytest.raises(ValueError, match="no training scene"):
+        split_of_scenes(4, test=2, val=2)
+
+
+def test_bad_split_sizes_write_nothing(tmp_path):
+    with pytest.raises(ValueError, match="no training scene"):
+        generate_toy_world(tmp_path / "w", 3, test_scenes=3)
+    assert not (tmp_path / "w").exists()

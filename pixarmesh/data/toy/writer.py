@@ -71,12 +71,17 @@ def make_catalog(seed: int, scenes: int, models_per_class: int | None = None) ->
     return catalog
 
 
-def split_of_scenes(scenes: int) -> list[str]:
-    """Split name per scene: the last ~20 % test, the ~10 % before val (each at least one from 3 scenes on)."""
-    if scenes < 3:
+def split_of_scenes(scenes: int, test: int | None = None, val: int | None = None) -> list[str]:
+    """Split name per scene: the last `test` scenes test, the `val` before them val, the rest train.
+
+    By default ~20 % test and ~10 % val (each at least one from 3 scenes on; with fewer, all train).
+    """
+    if test is None and val is None and scenes < 3:
         return ["train"] * scenes
-    n_test = max(1, round(0.2 * scenes))
-    n_val = max(1, round(0.1 * scenes))
+    n_test = max(1, round(0.2 * scenes)) if test is None else test
+    n_val = max(1, round(0.1 * scenes)) if val is None else val
+    if n_test < 0 or n_val < 0 or n_test + n_val >= scenes:
+        raise ValueError(f"{n_test} test and {n_val} val scenes leave no training scene out of {scenes}")
     return ["train"] * (scenes - n_test - n_val) + ["val"] * n_val + ["test"] * n_test
 
 
@@ -143,8 +148,12 @@ def _scene_row(seed: int, s: int, catalog, height: int, width: int, num_objects,
 
 
 def generate_toy_world(out: str | Path, scenes: int, seed: int = 0, height: int = 484, width: int = 648,
-                       num_objects: tuple[int, int] = (3, 8), models_per_class: int | None = None) -> dict:
-    """Write a toy world with `scenes` rooms (one image each) to `out`; returns the summary dict."""
+                       num_objects: tuple[int, int] = (3, 8), models_per_class: int | None = None,
+                       test_scenes: int | None = None, val_scenes: int | None = None) -> dict:
+    """Write a toy world with `scenes` rooms (one image each) to `out`; returns the summary dict.
+
+    `test_scenes` / `val_scenes`: sizes of those splits (default ~20 % / ~10 %, see `split_of_scenes`).
+    """
     import datasets
     from datasets import Dataset, DatasetDict
 
@@ -153,6 +162,7 @@ def generate_toy_world(out: str | Path, scenes: int, seed: int = 0, height: int 
         raise ValueError(f"scenes must be >= 1, got {scenes}")
     if height < 8 or width < 8:
         raise ValueError(f"image size {height}x{width} is too small (at least 8x8)")
+    splits = split_of_scenes(scenes, test_scenes, val_scenes)  # checked before anything is written
     t0 = time.perf_counter()
     catalog = make_catalog(seed, scenes, models_per_class)
     with atomic_dir(out) as tmp:
@@ -160,7 +170,6 @@ def generate_toy_world(out: str | Path, scenes: int, seed: int = 0, height: int 
             for e in entries:
                 atomic_write_bytes(tmp / "meshes" / f"{e.model_id}.ply", mesh_to_ply_bytes(e.vertices, e.faces))
         t1 = time.perf_counter()
-        splits = split_of_scenes(scenes)
         rows: dict[str, list[dict]] = {"train": [], "val": [], "test": []}
         for s in range(scenes):
             rows[splits[s]].append(_scene_row(seed, s, catalog, height, width, num_objects, tmp))
@@ -176,6 +185,7 @@ def generate_toy_world(out: str | Path, scenes: int, seed: int = 0, height: int 
         summary = {
             "seed": seed, "scenes": scenes, "height": height, "width": width, "models_per_class": len(catalog[1]),
             "splits": {k: len(v) for k, v in rows.items()},
+            "test_scenes": len(rows["test"]), "val_scenes": len(rows["val"]),
             "models": sum(len(v) for v in catalog.values()),
             "objects": sum(len(r["objects"]["inst_ids"]) for v in rows.values() for r in v),
             "seconds_catalog": round(t1 - t0, 3),
