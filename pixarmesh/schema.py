@@ -112,6 +112,7 @@ class TrainConfig:
     weight_decay: float = param(0.1, "AdamW weight decay, applied to matrices only")
     betas: tuple[float, float] = param((0.9, 0.95), "AdamW betas")
     grad_clip: float = param(1.0, "clip the global gradient norm to this value")
+    pose_loss_weight: float = param(1.0, "weight of each pose target against a mesh target in the loss (1: plain token mean, the paper)")
     precision: Literal["auto", "bf16", "fp32"] = param("auto", "auto: bf16 autocast on GPU, fp32 on CPU")
     seed: int = param(0, "seed for weights, data order and augmentation")
     log_every: int = param(10, "steps between logged scalars")
@@ -128,6 +129,8 @@ class TrainConfig:
             raise ValueError(f"max_steps must be >= 0, got {self.max_steps}")
         if self.global_batch_size < 1 or self.micro_batch_size < 1:
             raise ValueError("batch sizes must be positive")
+        if self.pose_loss_weight < 0:
+            raise ValueError(f"pose_loss_weight must be >= 0, got {self.pose_loss_weight}")
 
 
 @dataclass

@@ -65,6 +65,18 @@ class TrainResult:
     run_dir: Path | None = None
 
 
+def objective(out: dict, pose_loss_weight: float = 1.0) -> torch.Tensor:
+    """The loss a micro-batch minimizes: the token mean, with pose targets counted `pose_loss_weight` times.
+
+    At weight 1 this is `out["loss"]` itself; otherwise (w·Σ pose nll + Σ mesh nll) / (w·n_pose + n_mesh).
+    """
+    if pose_loss_weight == 1.0:
+        return out["loss"]
+    n_pose, n_mesh = out["pose_tokens"], out["mesh_tokens"]
+    total = pose_loss_weight * out["pose_loss"] * n_pose + out["mesh_loss"] * n_mesh
+    return total / (pose_loss_weight * n_pose + n_mesh).clamp(min=1)
+
+
 def micro_seed(seed: int, step: int, micro_index: int) -> int:
     """Torch seed for one micro-batch: independent of world size and of interruptions."""
     return (seed * 1_000_003 + step * 10_007 + micro_index) % (2**63 - 1)
@@ -235,7 +247,7 @@ def train(cfg: Config, data: TrainingData | None = None, val_data: TrainingData 
                 sync = a == plan.accumulation - 1 or not dist.distributed
                 with (contextlib.nullcontext() if sync else net.no_sync()), _autocast(cfg, dist.device):
                     out = net(batch)
-                (out["loss"] / plan.accumulation).backward()
+                (objective(out, t.pose_loss_weight) / plan.accumulation).backward()
                 for k in sums:
                     sums[k] += float(out[k].detach()) / plan.accumulation
                 tokens += int((batch["types"] != 0).sum())

@@ -44,3 +44,16 @@ def test_accumulation_steps():
     assert accumulation_steps(64, 64, 1) == 1
     with pytest.raises(ValueError, match="not a multiple of micro batch 6 x world size 2"):
         accumulation_steps(64, 6, 2)
+
+
+def test_objective_weights_pose_targets():
+    from pixarmesh.train.trainer import objective
+
+    out = {"loss": torch.tensor(14 / 6), "pose_loss": torch.tensor(1.0), "mesh_loss": torch.tensor(3.0),
+           "pose_tokens": torch.tensor(2), "mesh_tokens": torch.tensor(4)}
+    assert objective(out) is out["loss"]  # weight 1: the plain token mean
+    assert float(objective(out, 1.0 + 1e-12)) == pytest.approx(14 / 6)
+    assert float(objective(out, 3.0)) == pytest.approx((3 * 2 * 1.0 + 4 * 3.0) / (3 * 2 + 4))
+    assert float(objective(out, 0.0)) == pytest.approx(3.0)  # mesh only
+    stage1 = {**out, "mesh_loss": torch.tensor(0.0), "mesh_tokens": torch.tensor(0)}
+    assert float(objective(stage1, 5.0)) == pytest.approx(1.0)  # pose only: the weight cancels
