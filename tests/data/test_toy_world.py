@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import cv2
 import numpy as np
 import pytest
 
@@ -93,7 +94,9 @@ def test_predicted_inputs_follow_the_gt_with_errors(toy_world):
                 gt |= rec.object_mask(i)
             eroded, dilated = (m <= gt).all(), (m >= gt).all()
             assert eroded or dilated
-            assert (m & gt).any() and (not np.array_equal(m, gt) or gt.sum() < 30)
+            # unchanged only where the erosion (up to 2 passes of 3 x 3) emptied the mask: it is kept as is
+            erodes_away = not cv2.erode(gt.astype(np.uint8), np.ones((3, 3), np.uint8), iterations=2).any()
+            assert (m & gt).any() and (not np.array_equal(m, gt) or erodes_away)
             x0, y0, x1, y1 = o["box"]
             rows, cols = np.nonzero(m)
             assert (x0, y0, x1, y1) == (cols.min(), rows.min(), cols.max(), rows.max())
