@@ -23,8 +23,10 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
 
-# The demo's toy world: rooms, image size, and a small shared furniture catalogue
-DEMO_WORLD = {"scenes": 48, "seed": 0, "height": 192, "width": 256, "models_per_class": 2}
+# The demo's toy world: rooms, image size, a small shared furniture catalogue, and split sizes (many
+# rooms to train on, few to evaluate: evaluation is the slowest step per image)
+DEMO_WORLD = {"scenes": 120, "seed": 0, "height": 192, "width": 256, "models_per_class": 2, "test_scenes": 12,
+              "val_scenes": 6}
 # The evaluation protocol on the CPU (the paper's constants are the defaults of `pixarmesh eval`)
 DEMO_PROTOCOL = ["eval.points_per_mesh=1500", "eval.fit_points=800", "eval.restarts=6",
                  "eval.object_steps=25", "eval.scene_steps=40"]
@@ -78,7 +80,8 @@ def run_demo(out: str | Path = "runs/demo", data: str | Path = "data/toy") -> in
     else:
         w = DEMO_WORLD
         _run(["make-toy-data", "--out", str(data), "--scenes", str(w["scenes"]), "--seed", str(w["seed"]),
-              "--height", str(w["height"]), "--width", str(w["width"]), "--models-per-class", str(w["models_per_class"])])
+              "--height", str(w["height"]), "--width", str(w["width"]), "--models-per-class", str(w["models_per_class"]),
+              "--test-scenes", str(w["test_scenes"]), "--val-scenes", str(w["val_scenes"])])
     _run(["preprocess", str(data / "meshes"), "--out", str(data / "processed"), "--workers", "2", "--no-progress"])
     common = [f"data.root={data}"]
     _run(["train", "--config", str(REPO / "configs/toy/stage1.yaml"), f"train.run_dir={out / 'stage1'}", *common])

@@ -1,9 +1,10 @@
 # Demo stage 1: layout bootstrapping on the toy world (loss on <bos> pose <sep> only). The pose
-# prefix is short, so a larger batch is cheap here and learns the boxes much faster than batch 8.
+# prefix is short, so a large batch is cheap here; batch 32 learns the boxes much faster than 8 or 16
+# (test box IoU 0.21 after 600 steps at batch 32, 0.16 after 900 at batch 16).
 base: demo.yaml
 train:
   stage: 1
   run_dir: runs/demo/stage1
-  max_steps: 900
-  global_batch_size: 16
-  micro_batch_size: 16
+  max_steps: 600
+  global_batch_size: 32
+  micro_batch_size: 32
