@@ -5,7 +5,8 @@
 
 What a step is: the global batch of the step (`sampler.global_batch_indices`, a function of the seed
 and the step only) is split into micro-batches over ranks and accumulation steps; each micro-batch's
-loss is its token mean, gradients are averaged over micro-batches (DDP averages over ranks, the
+loss is its token mean (pose targets counted `train.pose_loss_weight` times; the logged losses stay
+plain means), gradients are averaged over micro-batches (DDP averages over ranks, the
 accumulation divides by its count), clipped to `grad_clip`, and AdamW steps with the scheduled lr.
 Before each micro-batch the torch RNG is reseeded from (seed, step, micro-batch index), so random
 choices inside the model (face-count dropout) do not depend on the world size, and resuming at a
