@@ -16,10 +16,14 @@ Delete `runs/demo` and `data/toy` to start over.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import shlex
+import shutil
 import time
 from pathlib import Path
+
+from pixarmesh.io import atomic_write_text
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -45,6 +49,34 @@ def _run(args: list[str]) -> None:
     print(f"  ({time.perf_counter() - t0:.0f} s)", flush=True)
     if rc not in (0, None):
         raise SystemExit(f"demo: `pixarmesh {args[0]}` failed with exit code {rc}")
+
+
+# The folders under the demo's output that depend on the world and the configs
+_RUN_FOLDERS = ("stage1", "stage2", "infer_pred", "infer_gt", "baseline_pred", "baseline_gt", "eval")
+STAMP = "demo_stamp.json"
+
+
+def demo_stamp() -> dict:
+    """What the demo's runs depend on: the world, the resolved stage configs and the eval protocol."""
+    from pixarmesh.config import dump_config, load_config
+
+    def digest(stage: str) -> str:
+        text = dump_config(load_config(REPO / "configs" / "toy" / f"{stage}.yaml"), comments=False)
+        return hashlib.sha256(text.encode()).hexdigest()
+
+    return {"world": dict(DEMO_WORLD), "stage1": digest("stage1"), "stage2": digest("stage2"),
+            "protocol": list(DEMO_PROTOCOL)}
+
+
+def _clear_stale_runs(out: Path) -> None:
+    """Remove the demo's runs when they were made with other settings (a resumed run would reuse them)."""
+    stamp = out / STAMP
+    have = json.loads(stamp.read_text()) if stamp.is_file() else None
+    stale = [out / f for f in _RUN_FOLDERS if (out / f).exists()]
+    if have != demo_stamp() and stale:
+        print(f"\n(the demo's settings changed since the runs in {out} were made: starting them over)")
+        for folder in stale:
+            shutil.rmtree(folder)
 
 
 def _world_matches(data: Path) -> bool:
@@ -82,6 +114,8 @@ def run_demo(out: str | Path = "runs/demo", data: str | Path = "data/toy") -> in
         _run(["make-toy-data", "--out", str(data), "--scenes", str(w["scenes"]), "--seed", str(w["seed"]),
               "--height", str(w["height"]), "--width", str(w["width"]), "--models-per-class", str(w["models_per_class"]),
               "--test-scenes", str(w["test_scenes"]), "--val-scenes", str(w["val_scenes"])])
+    _clear_stale_runs(out)
+    atomic_write_text(out / STAMP, json.dumps(demo_stamp(), indent=1) + "\n")
     _run(["preprocess", str(data / "meshes"), "--out", str(data / "processed"), "--workers", "2", "--no-progress"])
     common = [f"data.root={data}"]
     _run(["train", "--config", str(REPO / "configs/toy/stage1.yaml"), f"train.run_dir={out / 'stage1'}", *common])

@@ -1,13 +1,14 @@
 """Which pose tokens a checkpoint has learned, and which part of its boxes costs the most IoU.
 
 Over the objects of a split (GT depth and masks, no augmentation), teacher-forced:
-- the mean NLL and the mean arg-max bin error of every pose token, laid out per corner and axis;
+- the mean NLL and the mean arg-max bin error of every pose token, laid out per corner and axis
+  (for BPT, per corner block and offset, and the "error" is only a distance between flattened ids);
 and with greedy stage-1 decoding (`<bos> pose <sep>` only):
 - the mean box IoU, and the IoU with the GT centre, size or yaw put in place of the predicted one.
 
     .venv/bin/python scripts/pose_diagnostics.py --checkpoint runs/demo/stage1 --data data/toy [--split test]
 
-Prints the tables and writes `--out` (default: pose_diagnostics.json beside the checkpoint's run).
+Prints the tables and writes `--out` (default: pose_diagnostics_SPLIT.json in the checkpoint's run dir).
 """
 
 from __future__ import annotations
@@ -62,7 +63,8 @@ def main(argv=None) -> int:
               "sep_nll": float(nll[:, -1].mean()), "bin_error": err.mean(0).reshape(8, per_corner).round(3).tolist(),
               "box_iou": iou}
     cols = ["x", "y", "z"] if per_corner == 3 else ["block", "offset"]
-    print(f"{len(parts)} objects of {args.split}; teacher-forced pose tokens (NLL | mean arg-max bin error):")
+    unit = "bin error" if per_corner == 3 else "id distance, not bins"
+    print(f"{len(parts)} objects of {args.split}; teacher-forced pose tokens (NLL | mean arg-max {unit}):")
     print("corner  " + "  ".join(f"{c:>6s}" for c in cols) + "  |  " + "  ".join(f"{c:>6s}" for c in cols))
     for c in range(8):
         print(f"{c:>6d}  " + "  ".join(f"{v:6.2f}" for v in result["pose_nll"][c]) + "  |  "

@@ -1,6 +1,7 @@
 # Demo stage 2: full pose + mesh sequence, initialized from the demo's stage-1 weights. The ~25 pose
-# targets drown among ~550 mesh targets, and stage 2 loses much of the stage-1 boxes (test box IoU
-# 0.20 -> 0.10 at weight 5); counting each pose target 20 times keeps more of them (0.26 -> 0.14).
+# targets drown among ~550 mesh targets, and stage 2 loses much of the stage-1 boxes: counting each
+# pose target 5 times, a stage-1 test box IoU of 0.20 fell to 0.10; at 20 times the demo's 0.26 falls
+# to 0.14.
 base: demo.yaml
 train:
   stage: 2

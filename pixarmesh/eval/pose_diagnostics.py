@@ -1,8 +1,9 @@
 """Where a model's boxes go wrong: per-token pose errors and a box-IoU decomposition.
 
-`pose_token_errors(model, batch)`: teacher-forced, for every pose target (the pose_length corner
-tokens, then `<sep>`), the negative log-likelihood and, for the corner tokens, how many bins the
-arg-max token is off. Read per corner and axis, it shows which tokens a model has learned: the
+`pose_token_errors(model, batch, pose_length)`: teacher-forced, for every pose target (the
+pose_length corner tokens, then `<sep>`), the negative log-likelihood and, for the corner tokens, how
+far the arg-max id is from the target id (bins for EdgeRunner, whose coordinate ids are consecutive
+bins; only an id distance for BPT's flattened block and offset ids). Read per corner and axis, it shows which tokens a model has learned: the
 copies a box implies (corner 3 repeats corner 0's x and z), the heights, or the free horizontal
 coordinates.
 

@@ -7,8 +7,8 @@ multi-frequency sine/cosine code of the value gives neighbouring bins similar ro
 lets the output layer score bins by how well the hidden state matches their code.
 
 `coordinate_codes(values, dim, bins)`: values (n, k) in [-1, 1] -> (n, dim) codes. Each of the k
-axes gets dim // k channels: sin and cos at frequencies spaced geometrically from pi/2 (one period
-over the whole range) to pi * bins / 2 (one period over two bins); channels left over stay 0. Rows
+axes gets dim // k channels: sin and cos at frequencies spaced geometrically from pi/2 (half a
+period over the whole range) to pi * bins / 2 (one period over two bins); channels left over stay 0. Rows
 are scaled to the norm a N(0, 0.02^2) row has on average, so the usual initial logit scale is kept.
 """
 

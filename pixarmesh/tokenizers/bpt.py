@@ -147,14 +147,17 @@ class BPTTokenizer(MeshTokenizer):
         return dequantize(self._join(block, offset), self.resolution)
 
     def coordinate_groups(self) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Blocks (plain and patch-start ids) with their block centres, offsets with their position
-        inside a block (both k = 3, in [-1, 1])."""
+        """Blocks with their block centres, offsets with their position inside a block (k = 3, in [-1, 1]).
+
+        Patch-start block ids are left out: what they say first is "a new patch opens here", so their
+        rows keep their own initialization instead of copying the plain blocks'.
+        """
         blocks, offsets = np.arange(self.n_block_ids), np.arange(self.n_offset_ids)
         no = self.offsets_per_axis
         corner = self._join(blocks, np.zeros_like(blocks))  # (n_block_ids, 3) grid point of each block's min corner
         centres = (corner + no / 2) / self.resolution * 2.0 - 1.0
         inside = (self._join(np.zeros_like(offsets), offsets) + 0.5) / no * 2.0 - 1.0  # (n_offset_ids, 3)
-        return [(blocks, centres), (blocks + self.patch_base, centres), (offsets + self.offset_base, inside)]
+        return [(blocks, centres), (offsets + self.offset_base, inside)]
 
     def pose_token_sets(self) -> list[np.ndarray]:
         blocks = np.arange(self.n_block_ids)

@@ -259,6 +259,8 @@ def test_split_sizes_default_and_explicit():
     assert split_of_scenes(2) == ["train", "train"]
     assert split_of_scenes(10, test=3, val=0) == ["train"] * 7 + ["test"] * 3
     assert split_of_scenes(10, test=1) == ["train"] * 8 + ["val"] + ["test"]
+    assert split_of_scenes(2, test=0) == ["train", "train"]  # below 3 scenes a size left out is 0
+    assert split_of_scenes(2, test=1) == ["train", "test"]
     with pytest.raises(ValueError, match="no training scene"):
         split_of_scenes(4, test=2, val=2)
 

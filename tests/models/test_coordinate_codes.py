@@ -57,8 +57,8 @@ def test_edgerunner_groups_are_the_coordinate_tokens_and_their_bin_centres():
 
 def test_bpt_groups_put_block_centre_plus_offset_on_the_decoded_point():
     tok = BPTTokenizer(resolution=32, blocks_per_axis=4)
-    (blocks, centres), (starts, start_centres), (offsets, inside) = tok.coordinate_groups()
-    assert np.array_equal(starts, blocks + tok.patch_base) and np.array_equal(start_centres, centres)
+    (blocks, centres), (offsets, inside) = tok.coordinate_groups()
+    assert np.array_equal(blocks, np.arange(tok.n_block_ids))  # patch-start ids keep their own rows
     rng = np.random.default_rng(0)
     corners = rng.uniform(-1, 1, size=(8, 3))
     pose = tok.encode_pose(corners)

@@ -135,3 +135,16 @@ def test_validation_writes_generated_objects_beside_their_gt(tmp_path):
         assert face_key_set(np.round(mesh.vertices, 5), mesh.faces) == face_key_set(np.round(v, 5), f)
         # the prediction of an untrained model: written when it parsed, else its reason
         assert (out / f"{k:02d}_mesh_pred.obj").exists() or (out / f"{k:02d}_error.txt").exists()
+
+
+def test_pose_loss_weight_changes_the_step_but_not_the_logged_loss(tmp_path):
+    runs = {}
+    for w in (1.0, 5.0):
+        cfg = tiny_cfg(tmp_path / f"w{w}", max_steps=1, pose_loss_weight=w)
+        tok, data = data_for(cfg)
+        runs[w] = (train(cfg, data, tokenizer=tok), read_weights(tmp_path / f"w{w}"))
+    (plain, wa), (weighted, wb) = runs[1.0], runs[5.0]
+    # the same batch and the same starting weights: the logged (plain-mean) losses agree ...
+    assert [h["loss"] for h in plain.history if "loss" in h] == [h["loss"] for h in weighted.history if "loss" in h]
+    # ... but the weighted objective moved the weights differently
+    assert any(not torch.equal(wa[k], wb[k]) for k in wa)

@@ -3,7 +3,7 @@
 `generate_toy_world(out, scenes, seed)` builds, all at once and atomically (the whole folder appears
 in one rename, or not at all):
 
-- `out/packed/`: a `datasets.DatasetDict` (`train`, `val`, `test`; train only below 3 scenes) via
+- `out/packed/`: a `datasets.DatasetDict` (`train`, `val`, `test`; an empty split is left out) via
   `save_to_disk`, one row per image;
 - `out/meshes/{model_id}.ply`: the GT furniture meshes in their local frame;
 - `out/meta/test_obj.jsonl`, `out/meta/test_scene.jsonl`: `{"image_id", "width", "height"}` per line;
@@ -74,13 +74,15 @@ def make_catalog(seed: int, scenes: int, models_per_class: int | None = None) ->
 def split_of_scenes(scenes: int, test: int | None = None, val: int | None = None) -> list[str]:
     """Split name per scene: the last `test` scenes test, the `val` before them val, the rest train.
 
-    By default ~20 % test and ~10 % val (each at least one from 3 scenes on; with fewer, all train).
+    A size left None defaults to ~20 % (test) / ~10 % (val), at least one each from 3 scenes on and
+    none below 3 scenes (so a tiny world is all train).
     """
-    if test is None and val is None and scenes < 3:
-        return ["train"] * scenes
-    n_test = max(1, round(0.2 * scenes)) if test is None else test
-    n_val = max(1, round(0.1 * scenes)) if val is None else val
-    if n_test < 0 or n_val < 0 or n_test + n_val >= scenes:
+    def default(fraction: float) -> int:
+        return max(1, round(fraction * scenes)) if scenes >= 3 else 0
+
+    n_test = default(0.2) if test is None else test
+    n_val = default(0.1) if val is None else val
+    if n_test < 0 or n_val < 0 or n_test + n_val >= max(scenes, 1):
         raise ValueError(f"{n_test} test and {n_val} val scenes leave no training scene out of {scenes}")
     return ["train"] * (scenes - n_test - n_val) + ["val"] * n_val + ["test"] * n_test
 
@@ -175,7 +177,7 @@ def generate_toy_world(out: str | Path, scenes: int, seed: int = 0, height: int 
             rows[splits[s]].append(_scene_row(seed, s, catalog, height, width, num_objects, tmp))
         t2 = time.perf_counter()
         features = packed_features()
-        # an empty split cannot be saved and loaded back: with fewer than 3 scenes only train exists
+        # an empty split cannot be saved and loaded back, so it is left out (e.g. below 3 scenes, or --val-scenes 0)
         dd = DatasetDict({k: Dataset.from_list(v, features=features) for k, v in rows.items() if v})
         dd.save_to_disk(str(tmp / "packed"))
         lines = "".join(json.dumps({"image_id": r["uid"], "width": width, "height": height}) + "\n"
