@@ -11,7 +11,9 @@ It runs the same `pixarmesh` subcommands a user would, printing each one:
 
 Every stage is resumable: a rerun reuses the toy world when its parameters match, skips finished
 meshes and images, and resumes training from its checkpoints (a finished run returns at once).
-Delete `runs/demo` and `data/toy` to start over.
+Runs made with other settings (world, resolved stage configs, eval protocol; see `demo_stamp`) are
+removed first, so a resumed demo never reuses a stale model. Delete `runs/demo` and `data/toy` to
+start over by hand.
 """
 
 from __future__ import annotations
