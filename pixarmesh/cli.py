@@ -106,6 +106,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-new-tokens", type=int, default=None, help="token cap per object after <bos> (default model.max_seq_len - 1)")
     p.add_argument("--device", default=None, help="torch device (default: cuda when available, else cpu)")
     p.add_argument("--gt-face-counts", action="store_true", help="oracle/debug: condition on the GT face counts instead of 0 = unknown")
+    p.add_argument("--grow-boxes", type=float, default=None, metavar="QUANTILE",
+                   help="grow each decoded box along its own axes to hold the object's observed points between their "
+                        "QUANTILE and 1-QUANTILE quantiles (e.g. 0.02; default off, as in the paper)")
     p.set_defaults(func=_run_infer)
 
     p = sub.add_parser("baseline", help="reference baseline: class mean box at the observed centroid holding the class medoid mesh")
@@ -323,7 +326,7 @@ def _run_infer(args: argparse.Namespace) -> int:
     try:
         summary = infer(args.checkpoint, args.data, args.out, args.split, args.subset, args.depth, args.masks,
                         args.layout, args.temperature, args.top_k, args.top_p, args.seed, args.max_new_tokens,
-                        args.device, args.gt_face_counts)
+                        args.device, args.gt_face_counts, args.grow_boxes)
     except (DataError, FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

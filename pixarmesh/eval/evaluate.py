@@ -141,6 +141,7 @@ def evaluate_predictions(predictions: str | Path | PredictionSet, data_root: str
     return {
         "method": preds.method,
         "inputs": preds.inputs,
+        "grow_boxes": preds.grow_boxes,
         "predictions": str(preds.root),
         "object": {"cd": _mean(scored_objects, "cd"), "f_score": _mean(scored_objects, "f_score"),
                    "f_score_loose": _mean(scored_objects, "f_score_loose"), "count": len(scored_objects),

@@ -43,6 +43,7 @@ class PredictedImage:
     seconds: float
     normalization: SceneTransform
     objects: list[PredictedObject] = field(default_factory=list)
+    grow_boxes: float | None = None  # quantile the boxes were grown to the observed points with (None: as decoded)
 
     def placed(self, obj: PredictedObject) -> np.ndarray:
         """(V, 3) the object's canonical vertices placed in the gravity frame (metres)."""
@@ -80,6 +81,12 @@ class PredictionSet:
             return dict(p.inputs)
         return {}
 
+    @property
+    def grow_boxes(self) -> float | None:
+        for p in self.images.values():
+            return p.grow_boxes
+        return None
+
 
 def _load_image(folder: Path) -> PredictedImage:
     """One image's prediction (checked by the format's own reader) with its canonical meshes loaded."""
@@ -101,7 +108,7 @@ def _load_image(folder: Path) -> PredictedImage:
             transform=None if o.transform is None else np.asarray(o.transform, np.float64), vertices=v, faces=f))
     return PredictedImage(uid=p.uid, method=p.method, inputs=dict(p.inputs), seconds=p.seconds,
                           normalization=SceneTransform(np.asarray(n["centre"], np.float64), n["scale"], n["yaw"]),
-                          objects=objects)
+                          objects=objects, grow_boxes=p.grow_boxes)
 
 
 def read_predictions(root: str | Path) -> PredictionSet:

@@ -2,7 +2,7 @@
 
 `metrics.json` holds, at the top level, the metrics of the first prediction folder (`object`, `scene`,
 `layout`, `coverage`, `faces_per_scene`, `vertices_per_scene`, `seconds_per_scene`, `inputs`,
-`protocol`), under `baseline` those of the baseline folder with the same inputs (if any), and under
+`grow_boxes`, `protocol`), under `baseline` those of the baseline folder with the same inputs (if any), and under
 `runs` every folder's metrics; per-object and per-scene rows go to `details.json`.
 """
 

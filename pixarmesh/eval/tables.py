@@ -23,6 +23,8 @@ def run_label(run: dict) -> str:
     parts = [f"{'GT' if inputs.get(k) == 'gt' else 'pred'} {k}" for k in ("depth", "masks") if k in inputs]
     if inputs.get("layout") == "gt":
         parts.append("GT layout")
+    if run.get("grow_boxes") is not None:
+        parts.append("boxes grown to points")
     return f"{name} ({', '.join(parts)})" if parts else name
 
 

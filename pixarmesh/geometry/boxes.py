@@ -14,6 +14,8 @@ Boxes are gravity-aligned: the only rotation is a yaw about +Y,
 - `fit_box_transform`: the gravity-aligned fit (yaw, three scales, translation) of DESIGN §3 that
   maps a mesh's local corners onto predicted scene corners;
 - `fit_affine_transform`: the plain least-squares affine fit of the paper's equation;
+- `grow_box_to_points`: the smallest box with the same yaw that holds a box and (a central quantile
+  range of) points on the object's visible surface;
 - `box_iou`: exact IoU of two gravity-aligned oriented boxes (XZ footprint intersection times
   Y overlap), with a small convex-polygon clipper.
 """
@@ -23,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["CORNER_SIGNS", "aabb_corners", "box_corners", "box_params", "rotation_y", "transform_points",
-           "fit_box_transform", "fit_affine_transform", "box_iou", "box_volume", "polygon_area",
+           "fit_box_transform", "fit_affine_transform", "grow_box_to_points", "box_iou", "box_volume", "polygon_area",
            "convex_hull_2d", "clip_convex_polygons"]
 
 # (8, 3): +1 where the corner takes the max of that axis, 0 where it takes the min
@@ -142,6 +144,27 @@ def box_params(corners) -> tuple[np.ndarray, np.ndarray, float]:
     size = np.linalg.norm(t[:3, :3], axis=0)  # columns of R·diag(s)
     yaw = float(np.arctan2(t[0, 2], t[2, 2]) if size[0] < _EPS else np.arctan2(-t[2, 0], t[0, 0]))
     return t[:3, 3].copy(), size, yaw
+
+
+def grow_box_to_points(corners, points, quantile: float = 0.0) -> np.ndarray:
+    """(8, 3) corners of the box fitted to `corners` (8, 3), grown along its own axes to hold `points` (N, 3).
+
+    The points are observed on the object's surface, so its box holds them. In the fitted box's frame
+    (same centre and yaw) each axis's range becomes the union of the box's range and the points'
+    range between their `quantile` and `1 - quantile` quantiles (0: all points; a little more is
+    robust to mask and depth outliers). Yaw is kept; a box never shrinks. No points: the fitted box.
+    """
+    if not 0.0 <= quantile < 0.5:
+        raise ValueError(f"quantile must be in [0, 0.5), got {quantile}")
+    centre, size, yaw = box_params(_check_corners(corners, "corners"))
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(p) == 0:
+        return box_corners(centre, size, yaw)
+    rot = rotation_y(yaw)
+    local = (p - centre) @ rot  # (N, 3) in the box's axes: R^T (p - centre)
+    lo = np.minimum(-size / 2, np.quantile(local, quantile, axis=0))
+    hi = np.maximum(size / 2, np.quantile(local, 1.0 - quantile, axis=0))
+    return box_corners(centre + rot @ ((lo + hi) / 2), hi - lo, yaw)
 
 
 # --- IoU --------------------------------------------------------------------------------------------

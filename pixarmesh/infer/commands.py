@@ -12,7 +12,7 @@ __all__ = ["infer", "baseline"]
 def infer(checkpoint: str, data: str, out: str, split: str = "test", subset: str | None = None, depth: str = "gt",
           masks: str = "gt", layout: str = "pred", temperature: float = 0.0, top_k: int = 0, top_p: float = 1.0,
           seed: int = 0, max_new_tokens: int | None = None, device: str | None = None,
-          gt_face_counts: bool = False) -> dict:
+          gt_face_counts: bool = False, grow_boxes: float | None = None) -> dict:
     """Model inference over a split; returns the summary (also in `out/summary.json`)."""
     from pixarmesh.infer.loading import load_inference_model
     from pixarmesh.infer.scene import ModelPredictor
@@ -24,7 +24,7 @@ def infer(checkpoint: str, data: str, out: str, split: str = "test", subset: str
         raise ValueError(f"--max-new-tokens must be >= 1, got {cap}")
     sampling = SamplingConfig(temperature=temperature, top_k=top_k, top_p=top_p, max_new_tokens=cap, seed=seed)
     device_of = next(model.parameters()).device
-    predictor = ModelPredictor(model, tok, sampling, device_of, str(checkpoint), layout, gt_face_counts)
+    predictor = ModelPredictor(model, tok, sampling, device_of, str(checkpoint), layout, gt_face_counts, grow_boxes)
     ids = read_subset(subset, data) if subset else None
     return run_inference(predictor, cfg, split, out, ids, layout=layout)
 

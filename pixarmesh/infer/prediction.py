@@ -2,6 +2,7 @@
 
     {"uid", "split", "inputs": {"depth", "masks", "layout"}, "method": "pixarmesh" | "baseline",
      "checkpoint", "seconds", "normalization": {"centre": [3], "scale", "yaw"},
+     "grow_boxes": null | quantile (decoded boxes grown to the observed points; absent = null),
      "objects": [{"index", "inst_id", "class_id", "class_name", "status": "ok" | "failed", "error",
                   "corners": 8 x [x, y, z] | null (normalized frame),
                   "transform": 4 x 4 | null (canonical mesh -> normalized frame),
@@ -69,6 +70,7 @@ class ImagePrediction:
     seconds: float
     normalization: dict
     objects: list[ObjectPrediction] = field(default_factory=list)
+    grow_boxes: float | None = None  # the quantile boxes were grown to the observed points with; None: as decoded
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -103,7 +105,8 @@ def read_prediction(path: str | Path) -> ImagePrediction:
         normalization = {"centre": [float(x) for x in norm["centre"]], "scale": float(norm["scale"]),
                          "yaw": float(norm["yaw"])}
         head = dict(uid=str(d["uid"]), split=str(d["split"]), inputs=inputs, method=str(d["method"]),
-                    checkpoint=str(d["checkpoint"]), seconds=float(d["seconds"]), normalization=normalization)
+                    checkpoint=str(d["checkpoint"]), seconds=float(d["seconds"]), normalization=normalization,
+                    grow_boxes=None if d.get("grow_boxes") is None else float(d["grow_boxes"]))
         raw_objects = list(d["objects"])
     except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
         raise PredictionError(f"{path}: bad prediction ({type(e).__name__}: {e})") from e

@@ -192,6 +192,7 @@ def _predict_image(predictor, ds: ObjectDataset, row: int, items: list[tuple[int
         uid=rec.uid, split=split, inputs=inputs, method=predictor.name, checkpoint=str(predictor.checkpoint),
         seconds=seconds, objects=objects,
         normalization={"centre": np.asarray(st.centre, np.float64).tolist(), "scale": float(st.scale), "yaw": float(st.yaw)},
+        grow_boxes=getattr(predictor, "grow_boxes", None),
     )
 
 
@@ -261,6 +262,7 @@ def run_inference(predictor, cfg, split: str, out: str | Path, subset: list[str]
         missing = wanted - set(uids)
         counts["not_in_split"] = len(missing)
     summary = {"method": predictor.name, "checkpoint": str(predictor.checkpoint), "split": split, "inputs": inputs,
+               "grow_boxes": getattr(predictor, "grow_boxes", None),
                **summarize(preds, counts, failures)}
     atomic_write_text(out / SUMMARY_FILE, json.dumps(summary, indent=1))
     return summary

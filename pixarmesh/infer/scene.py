@@ -6,6 +6,9 @@ mesh in the normalized scene frame: `fit_box_transform` maps the mesh's own AABB
 decoded pose corners. With a GT layout the pose tokens of every row are forced to the GT corners
 (a teacher-forced `<bos> pose <sep>` prefix), so only the mesh is generated; with GT face counts
 (an oracle / debugging mode) the decoder gets each object's true face count instead of 0 = unknown.
+With `grow_boxes` (a quantile; off by default, as in the paper) each decoded box is grown along its
+own axes to hold the object's observed points before the mesh is placed (`grow_box_to_points`):
+the visible surface lies inside the object, and an under-trained decoder's boxes come out too small.
 
 A row that fails (token cap hit, unparseable pose, empty or degenerate mesh) becomes a failed
 `PlacedObject` with its reason; it never disappears.
@@ -13,11 +16,11 @@ A row that fails (token cap hit, unparseable pose, empty or degenerate mesh) bec
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from pixarmesh.geometry.boxes import aabb_corners, fit_box_transform
+from pixarmesh.geometry.boxes import aabb_corners, fit_box_transform, grow_box_to_points
 
 __all__ = ["PlacedObject", "ObjectTruth", "ModelPredictor", "place_mesh", "placed_from_generated"]
 
@@ -79,9 +82,14 @@ class ModelPredictor:
     name = "pixarmesh"
 
     def __init__(self, model, tokenizer, sampling, device, checkpoint: str, layout: str = "pred",
-                 gt_face_counts: bool = False):
+                 gt_face_counts: bool = False, grow_boxes: float | None = None):
         if layout not in ("pred", "gt"):
             raise ValueError(f"layout must be 'pred' or 'gt', got {layout!r}")
+        if grow_boxes is not None and layout == "gt":
+            raise ValueError("grow_boxes changes predicted boxes; with a GT layout there are none to grow")
+        if grow_boxes is not None and not 0.0 <= grow_boxes < 0.5:
+            raise ValueError(f"grow_boxes is a quantile in [0, 0.5), got {grow_boxes}")
+        self.grow_boxes = grow_boxes
         self.model, self.tok, self.sampling = model, tokenizer, sampling
         self.device, self.checkpoint = device, checkpoint
         self.layout, self.gt_face_counts = layout, gt_face_counts
@@ -116,5 +124,8 @@ class ModelPredictor:
                 num_faces = torch.tensor([truths[i].num_faces or 0 for i in run], dtype=torch.long, device=self.device)
             gens = generate_objects(self.model, batch, self.tok, self.sampling, num_faces=num_faces, prefix=prefix)
             for i, gen in zip(run, gens, strict=True):
+                if self.grow_boxes is not None and gen.corners is not None:
+                    gen = replace(gen, corners=grow_box_to_points(gen.corners, samples[i]["object_points"],
+                                                                  self.grow_boxes))
                 results[i] = placed_from_generated(gen, keys[i], truths[i].inst_id, int(samples[i]["class_id"]))
         return results

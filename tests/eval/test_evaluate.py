@@ -15,6 +15,7 @@ from pixarmesh.data.augment import SceneTransform
 from pixarmesh.data.front3d import PackedReader
 from pixarmesh.data.schema import CLASS_NAMES, is_object_class
 from pixarmesh.eval.evaluate import evaluate_predictions
+from pixarmesh.eval.tables import run_label
 from pixarmesh.geometry.boxes import aabb_corners, transform_points
 from pixarmesh.geometry.mesh import normalize_to_unit_cube
 from pixarmesh.schema import EvalConfig
@@ -113,9 +114,18 @@ def test_cli_writes_metrics_and_tables(toy_world, tmp_path):
     for key in ("object", "scene", "layout", "coverage", "faces_per_scene", "seconds_per_scene", "baseline"):
         assert key in m
     assert m["protocol"]["points_per_mesh"] == 600
+    assert m["grow_boxes"] is None  # the files say nothing: boxes as decoded
     assert "\\begin{tabular}" in (tmp_path / "ev" / "table.tex").read_text()
     assert "Protocol: 600 points per mesh" in r.stdout
     bad = subprocess.run([sys.executable, "-m", "pixarmesh", "eval", "--pred", str(tmp_path / "pred"), "--data",
                           str(toy_world), "--out", str(tmp_path / "ev2"), "eval.restartz=3"],
                          capture_output=True, text=True, cwd=REPO)
     assert bad.returncode == 2 and "did you mean restarts?" in bad.stderr
+
+
+def test_run_label_names_the_inputs_and_grown_boxes():
+    run = {"method": "pixarmesh", "inputs": {"depth": "pred", "masks": "gt", "layout": "gt"}}
+    assert run_label(run) == "PixARMesh (pred depth, GT masks, GT layout)"
+    grown = {"method": "pixarmesh", "inputs": {"depth": "gt", "masks": "gt", "layout": "pred"}, "grow_boxes": 0.02}
+    assert run_label(grown) == "PixARMesh (GT depth, GT masks, boxes grown to points)"
+    assert run_label({**grown, "method": "baseline", "grow_boxes": None}) == "Baseline (class means) (GT depth, GT masks)"

@@ -16,6 +16,7 @@ from pixarmesh.geometry.boxes import (
     clip_convex_polygons,
     fit_affine_transform,
     fit_box_transform,
+    grow_box_to_points,
     polygon_area,
     rotation_y,
     transform_points,
@@ -158,3 +159,32 @@ def test_fit_of_a_flat_mesh_box_and_empty_boxes():
     assert np.allclose(fit, truth, atol=1e-12)
     flat = box_corners([0, 0, 0], [1, 0, 1], 0)
     assert box_iou(flat, flat) == 0.0 and box_volume(flat) == 0.0
+
+
+def test_grow_box_to_points_hand_example():
+    # box [-1, 1]^3; points reach x = -3 and y = 1.5: x becomes [-3, 1], y [-1, 1.5], z stays [-1, 1]
+    box = aabb_corners([-1, -1, -1], [1, 1, 1])
+    pts = np.array([[-3.0, 0, 0], [0, 1.5, 0], [0.5, 0.5, 0.5]])
+    np.testing.assert_allclose(grow_box_to_points(box, pts), aabb_corners([-3, -1, -1], [1, 1.5, 1]), atol=1e-12)
+
+
+def test_grow_box_keeps_yaw_and_corner_order_and_never_shrinks():
+    yaw, centre = np.deg2rad(35), np.array([0.2, 0.1, -0.3])
+    small = box_corners(centre, [0.2, 0.4, 0.3], yaw)
+    big = box_corners(centre + rotation_y(yaw) @ [0.1, 0, 0], [0.6, 0.4, 0.5], yaw)  # holds `small`
+    rng = np.random.default_rng(0)
+    w = rng.dirichlet(np.ones(8), 100)  # (100, 8) convex weights: points inside the big box
+    inside = np.concatenate([big, w @ big])
+    np.testing.assert_allclose(grow_box_to_points(small, inside), big, atol=1e-9)  # same yaw, same corner order
+    np.testing.assert_allclose(grow_box_to_points(big, w @ small), big, atol=1e-9)  # points inside: unchanged
+
+
+def test_grow_box_quantile_ignores_outliers():
+    box = aabb_corners([-1, -1, -1], [1, 1, 1])
+    rng = np.random.default_rng(1)
+    pts = np.concatenate([rng.uniform(-0.9, 0.9, (99, 3)), [[50.0, 0, 0]]])
+    np.testing.assert_allclose(grow_box_to_points(box, pts, quantile=0.02), box, atol=1e-12)
+    assert grow_box_to_points(box, pts)[:, 0].max() == pytest.approx(50.0)
+    np.testing.assert_allclose(grow_box_to_points(box, np.zeros((0, 3))), box, atol=1e-12)
+    with pytest.raises(ValueError, match="quantile"):
+        grow_box_to_points(box, pts, quantile=0.5)

@@ -16,7 +16,7 @@ from pixarmesh.config import load_config
 from pixarmesh.data.augment import SceneTransform
 from pixarmesh.data.dataset import ObjectDataset
 from pixarmesh.data.front3d import read_ply
-from pixarmesh.geometry.boxes import aabb_corners, transform_points
+from pixarmesh.geometry.boxes import aabb_corners, box_corners, box_params, transform_points
 from pixarmesh.geometry.mesh import face_key_set
 from pixarmesh.geometry.quantize import bin_size, dequantize, quantize
 from pixarmesh.infer.commands import infer
@@ -142,3 +142,29 @@ def test_forced_failure_is_recorded_and_counted_in_coverage(overfit, tmp_path, c
     assert summary["coverage"] == 0.0 and summary["faces_per_scene"] == 0.0
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["coverage"] == 0.0
     assert read_glb_nodes(out / gt[0]["uid"] / "scene.glb") == {}
+
+
+@pytest.mark.slow
+def test_grown_boxes_hold_the_observed_points_and_are_recorded(overfit, tmp_path):
+    root, run, cfg, gt = overfit
+    plain = infer(str(run), str(root), str(tmp_path / "plain"), gt_face_counts=True, max_new_tokens=CAP)
+    grown = infer(str(run), str(root), str(tmp_path / "grown"), gt_face_counts=True, max_new_tokens=CAP, grow_boxes=0.0)
+    assert plain["grow_boxes"] is None and grown["grow_boxes"] == 0.0
+    uid = gt[0]["uid"]
+    a, b = read_prediction(tmp_path / "plain" / uid), read_prediction(tmp_path / "grown" / uid)
+    assert a.grow_boxes is None and b.grow_boxes == 0.0
+    samples = ObjectDataset(cfg, "test", train=False, targets=False)  # the inference samples `infer` used
+    points = {samples[i]["inst_id"]: samples[i]["object_points"] for i in range(len(samples))}
+    for ob_a in a.objects:
+        ob_b = next(o for o in b.objects if o.index == ob_a.index)
+        assert ob_a.status == ob_b.status == "ok"
+        v, _ = read_ply(tmp_path / "grown" / uid / ob_b.mesh)
+        lo, hi = v.min(axis=0), v.max(axis=0)
+        local = transform_points(np.linalg.inv(np.asarray(ob_b.transform)), points[ob_b.inst_id])  # mesh frame
+        assert (local >= lo - 1e-6 * (hi - lo)).all() and (local <= hi + 1e-6 * (hi - lo)).all()
+        # growing never shrinks: the box fitted to the decoded corners lies inside the grown one
+        fitted = box_corners(*box_params(np.asarray(ob_a.corners)))
+        inner = transform_points(np.linalg.inv(np.asarray(ob_b.transform)), fitted)
+        assert (inner >= lo - 1e-6).all() and (inner <= hi + 1e-6).all()
+    with pytest.raises(ValueError, match="GT layout"):
+        infer(str(run), str(root), str(tmp_path / "bad"), layout="gt", grow_boxes=0.02, max_new_tokens=CAP)

@@ -11,6 +11,7 @@ from pixarmesh.geometry.boxes import aabb_corners
 from pixarmesh.geometry.camera import camera_from_pose, gravity_from_camera
 from pixarmesh.infer.export import read_glb_nodes, write_object_ply, write_scene_glb
 from pixarmesh.infer.prediction import (
+    PREDICTION_FILE,
     ImagePrediction,
     ObjectPrediction,
     PredictionError,
@@ -35,6 +36,13 @@ def test_write_read_round_trip(tmp_path):
     write_prediction(tmp_path, pred)
     assert read_prediction(tmp_path) == pred
     assert mesh_relpath(3, 10) == "objects/003_bookshelf.ply"
+    pred.grow_boxes = 0.02
+    write_prediction(tmp_path, pred)
+    assert read_prediction(tmp_path).grow_boxes == 0.02
+    d = json.loads((tmp_path / PREDICTION_FILE).read_text())
+    del d["grow_boxes"]  # files written before the field existed read as "boxes as decoded"
+    (tmp_path / PREDICTION_FILE).write_text(json.dumps(d))
+    assert read_prediction(tmp_path).grow_boxes is None
 
 
 @pytest.mark.parametrize("edit, message", [
