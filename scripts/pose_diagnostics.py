@@ -51,7 +51,7 @@ def main(argv=None) -> int:
         nlls.append(nll.cpu().numpy())
         errs.append(err.cpu().numpy())
         gens = generate_objects(model, batch, tok, SamplingConfig(max_new_tokens=tok.pose_length + 2), stage1=True)
-        parts += [iou_decomposition(s["corners"], g.corners) for s, g in zip(samples, gens, strict=True)]
+        parts += [iou_decomposition(s["corners"], g.corners, s["object_points"]) for s, g in zip(samples, gens, strict=True)]
     if not parts:
         print(f"error: no objects in split {args.split!r} of {args.data}", file=sys.stderr)
         return 2
@@ -69,8 +69,8 @@ def main(argv=None) -> int:
     for c in range(8):
         print(f"{c:>6d}  " + "  ".join(f"{v:6.2f}" for v in result["pose_nll"][c]) + "  |  "
               + "  ".join(f"{v:6.2f}" for v in result["bin_error"][c]))
-    print("greedy boxes: " + ", ".join(f"IoU {'as decoded' if k == 'iou' else 'with ' + k.replace('_', ' ')} {v:.3f}"
-                                         for k, v in iou.items()))
+    names = {"iou": "as decoded", "grown": "grown to the observed points"}
+    print("greedy boxes: " + ", ".join(f"IoU {names.get(k, 'with ' + k.replace('_', ' '))} {v:.3f}" for k, v in iou.items()))
     out = Path(args.out) if args.out else find_run_config(args.checkpoint).parent / f"pose_diagnostics_{args.split}.json"
     atomic_write_text(out, json.dumps(result, indent=1) + "\n")
     print(f"wrote {out}")

@@ -9,7 +9,8 @@ coordinates.
 
 `iou_decomposition(gt, pred)`: the IoU of the decoded box, and the IoU after putting the GT centre,
 the GT size or the GT yaw in place of the predicted one, so a table says which part of the box
-costs the most. `scripts/pose_diagnostics.py` runs both over a split and prints them.
+costs the most; given the object's observed points, also the IoU of the box grown to hold them
+(`infer --grow-boxes`). `scripts/pose_diagnostics.py` runs both over a split and prints them.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from pixarmesh.geometry.boxes import box_corners, box_iou, box_params
+from pixarmesh.geometry.boxes import box_corners, box_iou, box_params, grow_box_to_points
 
 __all__ = ["pose_token_errors", "iou_decomposition"]
 
@@ -44,12 +45,15 @@ def pose_token_errors(model, batch: dict, pose_length: int) -> tuple[torch.Tenso
     return nll, err
 
 
-def iou_decomposition(gt_corners: np.ndarray, pred_corners: np.ndarray | None) -> dict[str, float]:
+def iou_decomposition(gt_corners: np.ndarray, pred_corners: np.ndarray | None, points: np.ndarray | None = None,
+                      quantile: float = 0.02) -> dict[str, float]:
     """IoU of the box fitted to `pred_corners` (8, 3) against the GT box, as is and with GT parts swapped in.
 
-    Keys: `iou`, `gt_centre`, `gt_size`, `gt_yaw`, `gt_size_yaw`. A missing prediction scores 0 throughout.
+    Keys: `iou`, `gt_centre`, `gt_size`, `gt_yaw`, `gt_size_yaw`, and with the observed `points` (N, 3)
+    `grown` (the box grown to hold them, `grow_box_to_points` at `quantile`). A missing prediction
+    scores 0 throughout.
     """
-    keys = ("iou", "gt_centre", "gt_size", "gt_yaw", "gt_size_yaw")
+    keys = ("iou", "gt_centre", "gt_size", "gt_yaw", "gt_size_yaw") + (() if points is None else ("grown",))
     if pred_corners is None:
         return dict.fromkeys(keys, 0.0)
     gt = np.asarray(gt_corners, np.float64)
@@ -57,4 +61,7 @@ def iou_decomposition(gt_corners: np.ndarray, pred_corners: np.ndarray | None) -
     pc, ps, py = box_params(np.asarray(pred_corners, np.float64))
     boxes = {"iou": (pc, ps, py), "gt_centre": (gc, ps, py), "gt_size": (pc, gs, py), "gt_yaw": (pc, ps, gy),
              "gt_size_yaw": (pc, gs, gy)}
-    return {k: box_iou(gt, box_corners(*boxes[k])) for k in keys}
+    out = {k: box_iou(gt, box_corners(*boxes[k])) for k in boxes}
+    if points is not None:
+        out["grown"] = box_iou(gt, grow_box_to_points(pred_corners, points, quantile))
+    return out

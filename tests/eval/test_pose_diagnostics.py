@@ -41,3 +41,8 @@ def test_iou_decomposition_swaps_in_each_gt_part():
     d = iou_decomposition(gt, turned)
     assert d["gt_yaw"] == pytest.approx(1.0) and d["iou"] < 0.9
     assert iou_decomposition(gt, None)["iou"] == 0.0
+    # a box too small but right in centre and yaw, grown to points on the GT box's corners, is the GT box
+    small = box_corners([0.1, 0.2, 0.3], [0.1, 0.2, 0.3], 0.3)
+    d = iou_decomposition(gt, small, points=gt, quantile=0.0)
+    assert d["grown"] == pytest.approx(1.0) and d["iou"] == pytest.approx(0.1 * 0.2 * 0.3 / (0.4 * 0.5 * 0.6))
+    assert iou_decomposition(gt, None, points=gt) == dict.fromkeys(d, 0.0)
