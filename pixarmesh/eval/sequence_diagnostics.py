@@ -1,0 +1,104 @@
+"""How far a checkpoint has learned its object sequences: what greedy decoding would do after each GT prefix.
+
+`greedy_hits(model, batch, grammar)`: one teacher-forced pass over the batch's GT sequences; for
+every target, whether the grammar-constrained arg-max after the GT prefix is the GT token. That
+arg-max is exactly the token greedy `generate_tokens` picks when forced with the same prefix (the
+tests check this against generation), so the hits also say how long generation follows the GT:
+
+`agreeing_run(hits, valid, forced)`: per row, the number of tokens greedy decoding reproduces after
+`forced` forced GT tokens (`<bos>` included) before its first difference, and whether it reproduces
+the rest of the sequence exactly.
+
+`summarize(hits, valid, mesh_start, ...)`: pose and mesh accuracy, accuracy by mesh position, and
+the agreeing runs after forcing the pose and the first k mesh tokens. A model that has learned its
+training meshes reproduces them once their first tokens are forced; one that has not leaves them
+within a few tokens, whatever the conditioning. `scripts/sequence_diagnostics.py` runs it over a split.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+__all__ = ["greedy_hits", "agreeing_run", "summarize", "MESH_WINDOWS"]
+
+# Mesh-token position windows [start, end) reported by `summarize` (None: to the end)
+MESH_WINDOWS = ((0, 8), (8, 32), (32, 128), (128, 512), (512, None))
+
+
+@torch.no_grad()
+def greedy_hits(model, batch: dict, grammar, pad_id: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """(hits (B, T - 1) bool, valid (B, T - 1) bool) for the targets tokens[:, 1:] of `batch`.
+
+    hits[b, j]: the grammar-constrained arg-max of the logits after tokens[b, : j + 1] is tokens[b, j + 1].
+    valid[b, j]: tokens[b, j + 1] is a real target (not `pad_id`). A GT sequence the grammar rejects is
+    a ValueError naming its rows.
+    """
+    was_training = model.training
+    model.eval()
+    try:
+        cond = model.encode(batch)  # (B, L, D)
+        tokens = batch["tokens"]  # (B, T) <bos> pose <sep> mesh <eos> <pad>...
+        logits, _ = model.decoder(tokens[:, :-1], cond, num_faces=batch.get("num_faces"))  # (B, T - 1, V)
+    finally:
+        model.train(was_training)
+    allowed, next_state = grammar.torch_tables(tokens.device)  # (S, V), (S, V)
+    state = torch.full((tokens.shape[0],), grammar.start, dtype=torch.long, device=tokens.device)  # (B,)
+    masks = []
+    for j in range(tokens.shape[1] - 1):
+        state = next_state[state, tokens[:, j]]  # the state after tokens[:, : j + 1]
+        masks.append(allowed[state])  # (B, V)
+    mask = torch.stack(masks, dim=1)  # (B, T - 1, V)
+    choice = logits.float().masked_fill(~mask, float("-inf")).argmax(-1)  # (B, T - 1)
+    targets = tokens[:, 1:]  # (B, T - 1)
+    valid = targets != pad_id
+    rejected = valid & ~mask.gather(-1, targets[..., None])[..., 0]
+    if bool(rejected.any()):
+        raise ValueError(f"GT sequences the grammar rejects in rows {rejected.any(1).nonzero()[:, 0].tolist()}")
+    return (choice == targets) & valid, valid
+
+
+def agreeing_run(hits: np.ndarray, valid: np.ndarray, forced: int) -> tuple[np.ndarray, np.ndarray]:
+    """(agreeing tokens (B,) int, exact (B,) bool) of greedy decoding forced with the first `forced` GT tokens.
+
+    Generation then predicts target index forced - 1 onward; it agrees with the GT up to its first miss.
+    `exact`: no miss in the rest of the sequence (also true for a row with no targets left).
+    """
+    hits, valid = np.asarray(hits, bool), np.asarray(valid, bool)
+    if forced < 1:
+        raise ValueError(f"at least <bos> is forced, got forced={forced}")
+    rest_hit, rest_valid = hits[:, forced - 1:], valid[:, forced - 1:]  # (B, R)
+    miss = rest_valid & ~rest_hit
+    first = np.where(miss.any(1), miss.argmax(1), rest_valid.sum(1))  # (B,) index of the first miss
+    return first.astype(np.int64), ~miss.any(1)
+
+
+def summarize(hits: np.ndarray, valid: np.ndarray, mesh_start: int, prefixes=(0, 6, 24),
+              windows=MESH_WINDOWS) -> dict:
+    """Accuracy and agreeing runs of a split's hits; `mesh_start`: tokens up to and including `<sep>`.
+
+    Keys: `objects`, `pose_accuracy` (the pose tokens and `<sep>`), `mesh_accuracy` (mesh tokens and
+    `<eos>`), `mesh_accuracy_by_position` ({"a-b": accuracy or None} over the windows of mesh target
+    positions), and `after_prefix` ({k: {"objects" with targets left, their "mean" and "median" agreeing
+    tokens and "exact" fraction}} with the pose and the first k mesh tokens forced).
+    """
+    hits, valid = np.asarray(hits, bool), np.asarray(valid, bool)
+    pose = slice(0, mesh_start - 1)  # targets 1 .. mesh_start - 1: pose tokens and <sep>
+    mesh = slice(mesh_start - 1, None)
+
+    def acc(h, v):
+        return float(h[v].mean()) if v.any() else None
+
+    by_pos = {}
+    mh, mv = hits[:, mesh], valid[:, mesh]
+    for a, b in windows:
+        by_pos[f"{a}-{'' if b is None else b}"] = acc(mh[:, a:b], mv[:, a:b])
+    after = {}
+    for k in prefixes:
+        run, exact = agreeing_run(hits, valid, mesh_start + k)
+        left = valid[:, mesh_start + k - 1:].any(1)  # rows with targets after the prefix
+        after[int(k)] = {"objects": int(left.sum()), "mean": float(run[left].mean()) if left.any() else None,
+                         "median": float(np.median(run[left])) if left.any() else None,
+                         "exact": float(exact[left].mean()) if left.any() else None}
+    return {"objects": int(len(hits)), "pose_accuracy": acc(hits[:, pose], valid[:, pose]),
+            "mesh_accuracy": acc(mh, mv), "mesh_accuracy_by_position": by_pos, "after_prefix": after}

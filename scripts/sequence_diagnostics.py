@@ -1,0 +1,93 @@
+"""How far a checkpoint has learned its object sequences, and how long greedy decoding follows them.
+
+Over the objects of a split (GT depth and masks, no augmentation, GT face counts), one
+teacher-forced pass per batch gives the grammar-constrained arg-max after every GT prefix, which is
+the token greedy decoding would choose there (`pixarmesh.eval.sequence_diagnostics`). Printed:
+- pose and mesh accuracy, and the mesh accuracy by token position;
+- with the pose and the first k mesh tokens forced, how many tokens greedy decoding then reproduces
+  before leaving the GT, and how many sequences it reproduces to the end.
+
+Run it on the train split to see whether the model has learned its training meshes at all, and on
+the test split to see whether it knows which mesh an object is:
+
+    .venv/bin/python scripts/sequence_diagnostics.py --checkpoint runs/demo/stage2 --data data/toy --split train
+
+Writes `--out` (default: sequence_diagnostics_SPLIT.json in the checkpoint's run dir).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from pixarmesh.data.collate import collate_objects  # noqa: E402
+from pixarmesh.data.dataset import ObjectDataset  # noqa: E402
+from pixarmesh.eval.sequence_diagnostics import greedy_hits, summarize  # noqa: E402
+from pixarmesh.infer.loading import find_run_config, load_inference_model  # noqa: E402
+from pixarmesh.io import atomic_write_text  # noqa: E402
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--checkpoint", required=True, help="run dir, step folder or model.safetensors")
+    p.add_argument("--data", required=True, help="dataset root")
+    p.add_argument("--split", default="test")
+    p.add_argument("--batch", type=int, default=16, help="objects per forward pass")
+    p.add_argument("--max-objects", type=int, default=None, help="score only the first N objects of the split")
+    p.add_argument("--prefixes", type=int, nargs="+", default=[0, 6, 24],
+                   help="mesh tokens forced after the pose before greedy decoding is compared")
+    p.add_argument("--out", default=None, help="JSON path (default: RUN/sequence_diagnostics_SPLIT.json)")
+    args = p.parse_args(argv)
+
+    cfg, model, tok = load_inference_model(args.checkpoint, args.data)
+    ds = ObjectDataset(cfg, args.split, train=False, stage=2, tokenizer=tok)
+    ds.set_epoch(0)
+    n = len(ds) if args.max_objects is None else min(len(ds), args.max_objects)
+    if n == 0:
+        print(f"error: no objects in split {args.split!r} of {args.data}", file=sys.stderr)
+        return 2
+    device = next(model.parameters()).device
+    grammar = tok.grammar()
+    width = 0
+    hits, valid = [], []
+    for start in range(0, n, args.batch):
+        samples = [ds[i] for i in range(start, min(start + args.batch, n))]
+        batch = {k: (v.to(device) if hasattr(v, "to") else v) for k, v in collate_objects(samples, tok.pad_id).items()}
+        h, v = greedy_hits(model, batch, grammar, tok.pad_id)  # (B, T - 1) each
+        hits.append(h.cpu().numpy())
+        valid.append(v.cpu().numpy())
+        width = max(width, h.shape[1])
+
+    def stack(parts):  # rows of different lengths, padded with False
+        return np.concatenate([np.pad(x, ((0, 0), (0, width - x.shape[1]))) for x in parts])
+
+    mesh_start = tok.pose_length + 2  # <bos> pose <sep>
+    result = {"checkpoint": str(args.checkpoint), "split": args.split,
+              **summarize(stack(hits), stack(valid), mesh_start, prefixes=args.prefixes)}
+
+    def pct(x):
+        return "  —  " if x is None else f"{100 * x:5.1f}"
+
+    print(f"{result['objects']} objects of {args.split}; greedy arg-max after the GT prefix (teacher-forced):")
+    print(f"  pose accuracy {pct(result['pose_accuracy'])} %   mesh accuracy {pct(result['mesh_accuracy'])} %")
+    print("  mesh accuracy by token position: "
+          + ", ".join(f"{k} {pct(v)} %" for k, v in result["mesh_accuracy_by_position"].items()))
+    print("  tokens greedy decoding reproduces after the pose and k forced mesh tokens:")
+    for k, r in result["after_prefix"].items():
+        if r["objects"]:
+            print(f"    k = {k:3d}: mean {r['mean']:7.1f}, median {r['median']:6.0f}, "
+                  f"reproduced to the end {pct(r['exact'])} % of {r['objects']}")
+    out = Path(args.out) if args.out else find_run_config(args.checkpoint).parent / f"sequence_diagnostics_{args.split}.json"
+    atomic_write_text(out, json.dumps(result, indent=1) + "\n")
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
