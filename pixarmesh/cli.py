@@ -93,6 +93,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--temperature", type=float, default=0.0, help="sampling temperature (0 = greedy)")
     p.add_argument("--seed", type=int, default=0, help="sampling seed")
     p.add_argument("--max-new-tokens", type=int, default=None, help="token cap per object (default: model.max_seq_len - 1)")
+    _add_grow_boxes_arg(p)
     p.set_defaults(func=_run_reconstruct)
 
     p = sub.add_parser("infer", help="reconstruct every image of a split: per-object PLYs, scene GLBs, preview PNG, prediction.json")
@@ -106,9 +107,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-new-tokens", type=int, default=None, help="token cap per object after <bos> (default model.max_seq_len - 1)")
     p.add_argument("--device", default=None, help="torch device (default: cuda when available, else cpu)")
     p.add_argument("--gt-face-counts", action="store_true", help="oracle/debug: condition on the GT face counts instead of 0 = unknown")
-    p.add_argument("--grow-boxes", type=float, default=None, metavar="QUANTILE",
-                   help="grow each decoded box along its own axes to hold the object's observed points between their "
-                        "QUANTILE and 1-QUANTILE quantiles (e.g. 0.02; default off, as in the paper)")
+    _add_grow_boxes_arg(p)
     p.set_defaults(func=_run_infer)
 
     p = sub.add_parser("baseline", help="reference baseline: class mean box at the observed centroid holding the class medoid mesh")
@@ -117,6 +116,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-candidates", type=int, default=32, help="most meshes per class the medoid is chosen among")
     p.set_defaults(func=_run_baseline)
     return parser
+
+
+def _add_grow_boxes_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--grow-boxes", type=float, default=None, metavar="QUANTILE",
+                   help="grow each decoded box along its own axes to hold the object's observed points between their "
+                        "QUANTILE and 1-QUANTILE quantiles (e.g. 0.02; default off, as in the paper)")
 
 
 def _add_inference_args(p: argparse.ArgumentParser) -> None:
@@ -279,7 +284,7 @@ def _run_reconstruct(args: argparse.Namespace) -> int:
         intrinsics, settings = _perception_inputs(args)
         doc = reconstruct(args.image, args.checkpoint, args.out, args.depth_model, args.seg_models[0],
                           args.seg_models[1], intrinsics, args.device, settings, temperature=args.temperature,
-                          seed=args.seed, max_new_tokens=args.max_new_tokens)
+                          seed=args.seed, max_new_tokens=args.max_new_tokens, grow_boxes=args.grow_boxes)
     except (ModelNotFoundError, FileNotFoundError, DataError, ValueError, RuntimeError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

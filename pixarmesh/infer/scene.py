@@ -22,7 +22,7 @@ import numpy as np
 
 from pixarmesh.geometry.boxes import aabb_corners, fit_box_transform, grow_box_to_points
 
-__all__ = ["PlacedObject", "ObjectTruth", "ModelPredictor", "place_mesh", "placed_from_generated"]
+__all__ = ["PlacedObject", "ObjectTruth", "ModelPredictor", "check_grow_boxes", "place_mesh", "placed_from_generated"]
 
 
 @dataclass
@@ -76,6 +76,14 @@ def placed_from_generated(gen, index: int, inst_id: int | None, class_id: int) -
     return out
 
 
+def check_grow_boxes(grow_boxes: float | None, layout: str = "pred") -> None:
+    """ValueError unless `grow_boxes` is None or a quantile in [0, 0.5) used with a predicted layout."""
+    if grow_boxes is not None and layout == "gt":
+        raise ValueError("grow_boxes changes predicted boxes; with a GT layout there are none to grow")
+    if grow_boxes is not None and not 0.0 <= grow_boxes < 0.5:
+        raise ValueError(f"grow_boxes is a quantile in [0, 0.5), got {grow_boxes}")
+
+
 class ModelPredictor:
     """PixARMesh on one image at a time (all objects in one batched generation call)."""
 
@@ -85,10 +93,7 @@ class ModelPredictor:
                  gt_face_counts: bool = False, grow_boxes: float | None = None):
         if layout not in ("pred", "gt"):
             raise ValueError(f"layout must be 'pred' or 'gt', got {layout!r}")
-        if grow_boxes is not None and layout == "gt":
-            raise ValueError("grow_boxes changes predicted boxes; with a GT layout there are none to grow")
-        if grow_boxes is not None and not 0.0 <= grow_boxes < 0.5:
-            raise ValueError(f"grow_boxes is a quantile in [0, 0.5), got {grow_boxes}")
+        check_grow_boxes(grow_boxes, layout)
         self.grow_boxes = grow_boxes
         self.model, self.tok, self.sampling = model, tokenizer, sampling
         self.device, self.checkpoint = device, checkpoint

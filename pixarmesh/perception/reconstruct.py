@@ -58,14 +58,20 @@ def placed_objects(pred, infer_dir: Path, scores: np.ndarray) -> tuple[list[Reco
 
 def reconstruct(image_path, checkpoint, out, depth_model=None, detector=None, segmenter=None, intrinsics=None,
                 device: str | None = None, settings: PerceptionSettings | None = None, models=None,
-                temperature: float = 0.0, seed: int = 0, max_new_tokens: int | None = None) -> dict:
-    """Reconstruct one photo into `out` (module docstring); returns the objects.json content."""
+                temperature: float = 0.0, seed: int = 0, max_new_tokens: int | None = None,
+                grow_boxes: float | None = None) -> dict:
+    """Reconstruct one photo into `out` (module docstring); returns the objects.json content.
+
+    `grow_boxes`: the `infer --grow-boxes` quantile (None: the decoded boxes, as in the paper).
+    """
     from pixarmesh.infer.commands import infer
     from pixarmesh.infer.loading import find_run_config
     from pixarmesh.infer.prediction import read_prediction
+    from pixarmesh.infer.scene import check_grow_boxes
 
     image_path, out = Path(image_path), Path(out)
     find_run_config(checkpoint)  # FileNotFoundError now, not after perception
+    check_grow_boxes(grow_boxes)
     image = read_image(image_path)
     own_models = models is None
     if own_models:
@@ -76,7 +82,7 @@ def reconstruct(image_path, checkpoint, out, depth_model=None, detector=None, se
     notes = [f"{w.category.__name__}: {w.message}" for w in caught]
     if own_models:
         _release(models)
-    extra = {"source": str(image_path), "checkpoint": str(checkpoint), "warnings": notes}
+    extra = {"source": str(image_path), "checkpoint": str(checkpoint), "grow_boxes": grow_boxes, "warnings": notes}
     if len(p.instances) == 0:  # nothing detected: no scene to infer
         extra["warnings"].append(f"{image_path}: no furniture instance detected ({p.instances.counts})")
         return export_reconstruction(out, p, [], [], extra={**extra, "coverage": None, "inference": None})
@@ -86,7 +92,7 @@ def reconstruct(image_path, checkpoint, out, depth_model=None, detector=None, se
         write_packed(work / "input", [p], sources=[str(image_path)])
         summary = infer(str(checkpoint), str(work / "input"), str(work / "infer"), split="test", depth="pred",
                         masks="pred", layout="pred", temperature=temperature, seed=seed,
-                        max_new_tokens=max_new_tokens, device=device)
+                        max_new_tokens=max_new_tokens, device=device, grow_boxes=grow_boxes)
         if summary["images"].get("failed"):
             raise RuntimeError(f"{image_path}: scene inference failed ({summary['images'].get('failed_reasons')})")
         pred = read_prediction(work / "infer" / p.uid)

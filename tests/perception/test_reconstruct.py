@@ -46,7 +46,7 @@ def test_reconstruct_photo_to_glb(tiny_model_dirs, tiny_checkpoint, tmp_path, ca
     photo = tmp_path / "room.jpg"
     cv2.imwrite(str(photo), (np.random.default_rng(2).random((72, 96, 3)) * 255).astype(np.uint8))
     out = tmp_path / "rec"
-    assert main(_args(tiny_model_dirs, photo, tiny_checkpoint, out)) == 0
+    assert main([*_args(tiny_model_dirs, photo, tiny_checkpoint, out), "--grow-boxes", "0.02"]) == 0
     printed = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     doc = json.loads((out / "objects.json").read_text())
     ann = json.loads((out / "inference" / "input" / "pred" / "masks" / "room" / "annotations.json").read_text())
@@ -68,7 +68,9 @@ def test_reconstruct_photo_to_glb(tiny_model_dirs, tiny_checkpoint, tmp_path, ca
         assert len(ply.faces) == o["num_faces"] > 0
     assert cv2.imread(str(out / "preview.png")).shape == (72, 192, 3)
     assert doc["camera"]["intrinsics_source"] == "depth_pro" and np.asarray(doc["camera"]["rect_inv"]).shape == (3, 3)
-    assert (out / "inference" / "infer" / "room" / "prediction.json").is_file()
+    # the boxes were grown to the observed points, and both records say so
+    pred = json.loads((out / "inference" / "infer" / "room" / "prediction.json").read_text())
+    assert pred["grow_boxes"] == doc["grow_boxes"] == 0.02
 
 
 def test_reconstruct_fails_at_once_on_missing_inputs(tiny_model_dirs, tiny_checkpoint, tmp_path, capsys):
@@ -79,6 +81,8 @@ def test_reconstruct_fails_at_once_on_missing_inputs(tiny_model_dirs, tiny_check
     d = {**tiny_model_dirs, "segmenter": tmp_path / "no-sam"}
     assert main(_args(d, photo, tiny_checkpoint, tmp_path / "b")) == 2
     assert "facebook/sam-vit-huge" in capsys.readouterr().err and not (tmp_path / "b").exists()
+    assert main([*_args(tiny_model_dirs, photo, tiny_checkpoint, tmp_path / "q"), "--grow-boxes", "0.5"]) == 2
+    assert "grow_boxes is a quantile in [0, 0.5), got 0.5" in capsys.readouterr().err and not (tmp_path / "q").exists()
     (tmp_path / "bad.jpg").write_bytes(b"junk")
     assert main(_args(tiny_model_dirs, tmp_path / "bad.jpg", tiny_checkpoint, tmp_path / "c")) == 2
     assert "bad.jpg" in capsys.readouterr().err and not (tmp_path / "c").exists()
