@@ -114,6 +114,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_inference_args(p)
     p.add_argument("--train-split", default=None, help="split the class statistics come from (default data.train_split)")
     p.add_argument("--max-candidates", type=int, default=32, help="most meshes per class the medoid is chosen among")
+    p.add_argument("--no-classes", action="store_true",
+                   help="ignore class labels: the all-classes mean box and medoid for every object (method baseline_no_classes)")
     p.set_defaults(func=_run_baseline)
     return parser
 
@@ -345,7 +347,7 @@ def _run_baseline(args: argparse.Namespace) -> int:
 
     try:
         summary = baseline(args.data, args.out, args.split, args.subset, args.depth, args.masks, args.train_split,
-                           args.max_candidates)
+                           args.max_candidates, use_classes=not args.no_classes)
     except (DataError, FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

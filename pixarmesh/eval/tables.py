@@ -18,7 +18,8 @@ def _f(value, scale: float = 1.0, digits: int = 2) -> str:
 
 def run_label(run: dict) -> str:
     """e.g. "PixARMesh (pred depth, pred masks)"."""
-    name = {"pixarmesh": "PixARMesh", "baseline": "Baseline (class means)"}.get(run.get("method"), run.get("method", "?"))
+    name = {"pixarmesh": "PixARMesh", "baseline": "Baseline (class means)",
+            "baseline_no_classes": "Baseline (all-class means, no labels)"}.get(run.get("method"), run.get("method", "?"))
     inputs = run.get("inputs") or {}
     parts = [f"{'GT' if inputs.get(k) == 'gt' else 'pred'} {k}" for k in ("depth", "masks") if k in inputs]
     if inputs.get("layout") == "gt":

@@ -17,6 +17,10 @@ At test time (`BaselinePredictor`) each object gets its class's mean-size box, y
 frame, centred at the centroid of its observed points (the 3 x 3-eroded mask ∩ valid depth, exactly
 the pixels the model sees, all of them, back-projected to the gravity frame), holding the class
 medoid fitted into that box. The output is the same prediction format as the model's.
+
+With `use_classes=False` (`pixarmesh baseline --no-classes`, method "baseline_no_classes") every object
+gets the all-classes statistics instead: the same information as the class-agnostic model, which is
+never told an object's class.
 """
 
 from __future__ import annotations
@@ -156,19 +160,22 @@ def observed_centroid(ctx, mask: np.ndarray) -> np.ndarray:
 
 
 class BaselinePredictor:
-    """Per object: the class mean-size box (yaw 0) at the observed centroid, holding the class medoid."""
+    """Per object: the class mean-size box (yaw 0) at the observed centroid, holding the class medoid.
 
-    name = "baseline"
+    `use_classes=False`: the all-classes box size and medoid for every object (no class labels used).
+    """
+
     needs_corners = needs_face_counts = False
 
-    def __init__(self, stats: BaselineStats, checkpoint: str):
-        self.stats, self.checkpoint = stats, checkpoint
+    def __init__(self, stats: BaselineStats, checkpoint: str, use_classes: bool = True):
+        self.stats, self.checkpoint, self.use_classes = stats, checkpoint, use_classes
+        self.name = "baseline" if use_classes else "baseline_no_classes"
 
     def predict(self, samples: list[dict], keys: list[int], truths, ctx) -> list[PlacedObject]:
         out = []
         for s, k, t in zip(samples, keys, truths, strict=True):
             cid = int(s["class_id"])
-            st, _ = self.stats.for_class(cid)
+            st, _ = self.stats.for_class(cid if self.use_classes else ALL_CLASSES)
             v, f = self.stats.meshes[st.medoid]
             try:
                 centre = observed_centroid(ctx, ctx.masks[k])

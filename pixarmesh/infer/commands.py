@@ -31,8 +31,11 @@ def infer(checkpoint: str, data: str, out: str, split: str = "test", subset: str
 
 def baseline(data: str, out: str, split: str = "test", subset: str | None = None, depth: str = "gt",
              masks: str = "gt", train_split: str | None = None, max_candidates: int = 32, points: int = 2000,
-             seed: int = 0) -> dict:
-    """Fit the baseline on the train split, run it over `split`; returns the summary."""
+             seed: int = 0, use_classes: bool = True) -> dict:
+    """Fit the baseline on the train split, run it over `split`; returns the summary.
+
+    `use_classes=False`: the all-classes statistics for every object (see `BaselinePredictor`).
+    """
     from pixarmesh.data.front3d import PackedReader
     from pixarmesh.infer.baseline import BaselinePredictor, fit_baseline, write_stats
     from pixarmesh.infer.loading import inference_config
@@ -43,7 +46,7 @@ def baseline(data: str, out: str, split: str = "test", subset: str | None = None
     stats = fit_baseline(reader, reader.root / cfg.data.processed_dir, train_split, max_candidates, points, seed)
     Path(out).mkdir(parents=True, exist_ok=True)
     write_stats(Path(out) / "baseline_stats.json", stats, train_split)
-    predictor = BaselinePredictor(stats, f"baseline fitted on split {train_split!r} of {data}")
+    predictor = BaselinePredictor(stats, f"baseline fitted on split {train_split!r} of {data}", use_classes)
     ids = read_subset(subset, data) if subset else None
     return run_inference(predictor, cfg, split, out, ids, layout="pred")
 

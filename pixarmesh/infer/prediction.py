@@ -1,6 +1,6 @@
 """The prediction format one image's reconstruction is stored in (`DIR/{uid}/prediction.json`), and its reader.
 
-    {"uid", "split", "inputs": {"depth", "masks", "layout"}, "method": "pixarmesh" | "baseline",
+    {"uid", "split", "inputs": {"depth", "masks", "layout"}, "method": "pixarmesh" | "baseline" | "baseline_no_classes",
      "checkpoint", "seconds", "normalization": {"centre": [3], "scale", "yaw"},
      "grow_boxes": null | quantile (decoded boxes grown to the observed points; absent = null),
      "objects": [{"index", "inst_id", "class_id", "class_name", "status": "ok" | "failed", "error",
@@ -29,7 +29,7 @@ __all__ = ["ObjectPrediction", "ImagePrediction", "PredictionError", "read_predi
            "class_name", "mesh_relpath", "PREDICTION_FILE", "METHODS"]
 
 PREDICTION_FILE = "prediction.json"
-METHODS = ("pixarmesh", "baseline")
+METHODS = ("pixarmesh", "baseline", "baseline_no_classes")
 
 
 class PredictionError(ValueError):

@@ -3,7 +3,7 @@
     run_inference(predictor, cfg, split, out, subset=None)
 
 For each image of the split (or of the subset file's image ids) that has no `out/{uid}/prediction.json`
-yet: the data layer's inference samples of the image (one per GT object or predicted mask, scene
+yet (one made with another method, other inputs or other box growth is an error, never mixed in): the data layer's inference samples of the image (one per GT object or predicted mask, scene
 normalization from the observed depth only) go to `predictor.predict` (the model: one batched call;
 the baseline: per-object boxes), then
 
@@ -221,6 +221,16 @@ def summarize(preds: list[ImagePrediction], counts: dict, image_failures: dict) 
     }
 
 
+def _check_same_settings(found: ImagePrediction, folder: Path, method: str, inputs: dict, grow_boxes) -> None:
+    """ValueError when a finished image in the output folder was made with other settings than this run's."""
+    want = {"method": method, "inputs": inputs, "grow_boxes": grow_boxes}
+    have = {"method": found.method, "inputs": dict(found.inputs), "grow_boxes": found.grow_boxes}
+    diff = [f"{k} {have[k]!r} (this run: {want[k]!r})" for k in want if have[k] != want[k]]
+    if diff:
+        raise ValueError(f"{folder / PREDICTION_FILE} was made with other settings: {'; '.join(diff)}. "
+                         f"Write to another --out, or delete {folder.parent} to start over")
+
+
 def run_inference(predictor, cfg, split: str, out: str | Path, subset: list[str] | None = None,
                   layout: str = "pred") -> dict:
     """Run `predictor` over the images of `split` (optionally only `subset` uids); returns and writes the summary."""
@@ -235,19 +245,24 @@ def run_inference(predictor, cfg, split: str, out: str | Path, subset: list[str]
     inputs = {"depth": cfg.data.depth, "masks": cfg.data.masks, "layout": layout}
     counts = {"selected": 0, "done": 0, "skipped": 0, "failed": 0}
     failures: Counter = Counter()
-    preds = []
-    for row, uid in enumerate(uids):
-        if wanted is not None and uid not in wanted:
-            continue
-        counts["selected"] += 1
-        folder = out / uid
-        if (folder / PREDICTION_FILE).is_file():
+    selected = [(row, uid) for row, uid in enumerate(uids) if wanted is None or uid in wanted]
+    finished = {}  # uid -> prediction found in `out`, all checked before any new work is written
+    for _, uid in selected:
+        if (out / uid / PREDICTION_FILE).is_file():
             try:
-                preds.append(read_prediction(folder))
-                counts["skipped"] += 1
-                continue
+                finished[uid] = read_prediction(out / uid)
             except PredictionError as e:  # a broken earlier result is redone
                 log.warning("redoing %s: %s", uid, e)
+                continue
+            _check_same_settings(finished[uid], out / uid, predictor.name, inputs, getattr(predictor, "grow_boxes", None))
+    preds = []
+    for row, uid in selected:
+        counts["selected"] += 1
+        folder = out / uid
+        if uid in finished:
+            preds.append(finished[uid])
+            counts["skipped"] += 1
+            continue
         try:
             pred = _predict_image(predictor, ds, row, by_row.get(row, []), split, inputs, folder)
             write_prediction(folder, pred)

@@ -131,3 +131,40 @@ def test_objects_without_samples_are_recorded_failed_not_dropped(baseline_run, t
     # no sample to take the normalization from: the same fit on the observed depth points
     np.testing.assert_allclose(pred.normalization["centre"], full.normalization["centre"], atol=1e-5)
     assert pred.normalization["scale"] == pytest.approx(full.normalization["scale"], rel=1e-5)
+
+
+def test_no_classes_gives_every_object_the_all_classes_box_and_mesh(baseline_run, tmp_path):
+    import trimesh
+
+    root, out, _ = baseline_run
+    summary = baseline(str(root), str(tmp_path / "agnostic"), use_classes=False)
+    assert summary["method"] == "baseline_no_classes"
+    stats = json.loads((out / "baseline_stats.json").read_text())["classes"][str(ALL_CLASSES)]
+    reader = PackedReader(root)
+    medoid = load_processed(root / "processed", stats["medoid"])
+    classes = set()
+    for uid in reader.object_table("test")["uid"]:
+        pred = read_prediction(tmp_path / "agnostic" / uid)
+        assert pred.method == "baseline_no_classes"
+        st = SceneTransform(np.array(pred.normalization["centre"]), pred.normalization["scale"], pred.normalization["yaw"])
+        for o in pred.objects:
+            classes.add(o.class_id)  # the objects keep their labels in the record; the boxes and meshes ignore them
+            np.testing.assert_allclose(_edge_extents(st.inverse_points(np.array(o.corners))), stats["size"], atol=1e-9)
+            mesh = trimesh.load(tmp_path / "agnostic" / uid / o.mesh, process=False)
+            np.testing.assert_allclose(mesh.vertices, medoid.vertices, atol=1e-6)
+    assert len(classes) > 1
+
+
+def test_a_rerun_with_other_settings_into_the_same_folder_is_refused(baseline_run, tmp_path):
+    root, out, _ = baseline_run
+    target = tmp_path / "pred"
+    shutil.copytree(out, target)
+    stamps = {p: p.stat().st_mtime_ns for p in target.rglob("*") if p.is_file() and p.name != "baseline_stats.json"}
+    with pytest.raises(ValueError, match=r"method 'baseline' \(this run: 'baseline_no_classes'\)"):
+        baseline(str(root), str(target), use_classes=False)
+    with pytest.raises(ValueError, match=r"'depth': 'gt'.*\(this run: \{'depth': 'pred'"):
+        baseline(str(root), str(target), depth="pred")
+    # the refused runs wrote no prediction, and the same settings still resume
+    assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
+    again = baseline(str(root), str(target))
+    assert again["images"]["done"] == 0 and again["images"]["skipped"] == again["images"]["selected"]
