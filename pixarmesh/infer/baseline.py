@@ -167,8 +167,9 @@ class BaselinePredictor:
 
     needs_corners = needs_face_counts = False
 
-    def __init__(self, stats: BaselineStats, checkpoint: str, use_classes: bool = True):
+    def __init__(self, stats: BaselineStats, checkpoint: str, use_classes: bool = True, settings: dict | None = None):
         self.stats, self.checkpoint, self.use_classes = stats, checkpoint, use_classes
+        self.settings = settings  # how the statistics were fitted, recorded with each prediction
         self.name = "baseline" if use_classes else "baseline_no_classes"
 
     def predict(self, samples: list[dict], keys: list[int], truths, ctx) -> list[PlacedObject]:

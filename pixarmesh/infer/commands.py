@@ -17,6 +17,7 @@ def infer(checkpoint: str, data: str, out: str, split: str = "test", subset: str
     from pixarmesh.infer.loading import load_inference_model
     from pixarmesh.infer.scene import ModelPredictor
     from pixarmesh.models.generate import SamplingConfig
+    from pixarmesh.train.checkpoint import weights_sha256
 
     cfg, model, tok = load_inference_model(checkpoint, data, depth, masks, device)
     cap = max_new_tokens if max_new_tokens is not None else cfg.model.max_seq_len - 1
@@ -24,7 +25,8 @@ def infer(checkpoint: str, data: str, out: str, split: str = "test", subset: str
         raise ValueError(f"--max-new-tokens must be >= 1, got {cap}")
     sampling = SamplingConfig(temperature=temperature, top_k=top_k, top_p=top_p, max_new_tokens=cap, seed=seed)
     device_of = next(model.parameters()).device
-    predictor = ModelPredictor(model, tok, sampling, device_of, str(checkpoint), layout, gt_face_counts, grow_boxes)
+    predictor = ModelPredictor(model, tok, sampling, device_of, str(checkpoint), layout, gt_face_counts, grow_boxes,
+                               weights_sha256(checkpoint))
     ids = read_subset(subset, data) if subset else None
     return run_inference(predictor, cfg, split, out, ids, layout=layout)
 
@@ -46,7 +48,8 @@ def baseline(data: str, out: str, split: str = "test", subset: str | None = None
     stats = fit_baseline(reader, reader.root / cfg.data.processed_dir, train_split, max_candidates, points, seed)
     Path(out).mkdir(parents=True, exist_ok=True)
     write_stats(Path(out) / "baseline_stats.json", stats, train_split)
-    predictor = BaselinePredictor(stats, f"baseline fitted on split {train_split!r} of {data}", use_classes)
+    predictor = BaselinePredictor(stats, f"baseline fitted on split {train_split!r} of {data}", use_classes,
+                                  {"train_split": train_split, "max_candidates": max_candidates, "points": points, "seed": seed})
     ids = read_subset(subset, data) if subset else None
     return run_inference(predictor, cfg, split, out, ids, layout="pred")
 

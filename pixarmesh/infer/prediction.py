@@ -3,6 +3,8 @@
     {"uid", "split", "inputs": {"depth", "masks", "layout"}, "method": "pixarmesh" | "baseline" | "baseline_no_classes",
      "checkpoint", "seconds", "normalization": {"centre": [3], "scale", "yaw"},
      "grow_boxes": null | quantile (decoded boxes grown to the observed points; absent = null),
+     "settings": null | {...} (what else made it: the model's weights SHA-256, sampling and face-count
+                 options; the baseline's fitting options; absent in older files = null),
      "objects": [{"index", "inst_id", "class_id", "class_name", "status": "ok" | "failed", "error",
                   "corners": 8 x [x, y, z] | null (normalized frame),
                   "transform": 4 x 4 | null (canonical mesh -> normalized frame),
@@ -71,6 +73,7 @@ class ImagePrediction:
     normalization: dict
     objects: list[ObjectPrediction] = field(default_factory=list)
     grow_boxes: float | None = None  # the quantile boxes were grown to the observed points with; None: as decoded
+    settings: dict | None = None  # the predictor's other settings (weights digest, sampling); None: not recorded
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -106,7 +109,8 @@ def read_prediction(path: str | Path) -> ImagePrediction:
                          "yaw": float(norm["yaw"])}
         head = dict(uid=str(d["uid"]), split=str(d["split"]), inputs=inputs, method=str(d["method"]),
                     checkpoint=str(d["checkpoint"]), seconds=float(d["seconds"]), normalization=normalization,
-                    grow_boxes=None if d.get("grow_boxes") is None else float(d["grow_boxes"]))
+                    grow_boxes=None if d.get("grow_boxes") is None else float(d["grow_boxes"]),
+                    settings=None if d.get("settings") is None else dict(d["settings"]))
         raw_objects = list(d["objects"])
     except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
         raise PredictionError(f"{path}: bad prediction ({type(e).__name__}: {e})") from e

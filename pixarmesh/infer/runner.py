@@ -3,7 +3,8 @@
     run_inference(predictor, cfg, split, out, subset=None)
 
 For each image of the split (or of the subset file's image ids) that has no `out/{uid}/prediction.json`
-yet (one made with another method, other inputs or other box growth is an error, never mixed in): the data layer's inference samples of the image (one per GT object or predicted mask, scene
+yet (one made with other settings, such as another method, other weights, inputs, sampling or box
+growth, is an error, never mixed in): the data layer's inference samples of the image (one per GT object or predicted mask, scene
 normalization from the observed depth only) go to `predictor.predict` (the model: one batched call;
 the baseline: per-object boxes), then
 
@@ -192,7 +193,7 @@ def _predict_image(predictor, ds: ObjectDataset, row: int, items: list[tuple[int
         uid=rec.uid, split=split, inputs=inputs, method=predictor.name, checkpoint=str(predictor.checkpoint),
         seconds=seconds, objects=objects,
         normalization={"centre": np.asarray(st.centre, np.float64).tolist(), "scale": float(st.scale), "yaw": float(st.yaw)},
-        grow_boxes=getattr(predictor, "grow_boxes", None),
+        grow_boxes=getattr(predictor, "grow_boxes", None), settings=getattr(predictor, "settings", None),
     )
 
 
@@ -221,10 +222,16 @@ def summarize(preds: list[ImagePrediction], counts: dict, image_failures: dict) 
     }
 
 
-def _check_same_settings(found: ImagePrediction, folder: Path, method: str, inputs: dict, grow_boxes) -> None:
-    """ValueError when a finished image in the output folder was made with other settings than this run's."""
-    want = {"method": method, "inputs": inputs, "grow_boxes": grow_boxes}
+def _check_same_settings(found: ImagePrediction, folder: Path, predictor, inputs: dict) -> None:
+    """ValueError when a finished image in the output folder was made with other settings than this run's.
+
+    Compared: method, inputs, box growth and, when the file records them (older files do not), the
+    predictor's other settings (the model's weights digest and sampling options).
+    """
+    want = {"method": predictor.name, "inputs": inputs, "grow_boxes": getattr(predictor, "grow_boxes", None)}
     have = {"method": found.method, "inputs": dict(found.inputs), "grow_boxes": found.grow_boxes}
+    if found.settings is not None:
+        want["settings"], have["settings"] = getattr(predictor, "settings", None), found.settings
     diff = [f"{k} {have[k]!r} (this run: {want[k]!r})" for k in want if have[k] != want[k]]
     if diff:
         raise ValueError(f"{folder / PREDICTION_FILE} was made with other settings: {'; '.join(diff)}. "
@@ -254,7 +261,7 @@ def run_inference(predictor, cfg, split: str, out: str | Path, subset: list[str]
             except PredictionError as e:  # a broken earlier result is redone
                 log.warning("redoing %s: %s", uid, e)
                 continue
-            _check_same_settings(finished[uid], out / uid, predictor.name, inputs, getattr(predictor, "grow_boxes", None))
+            _check_same_settings(finished[uid], out / uid, predictor, inputs)
     preds = []
     for row, uid in selected:
         counts["selected"] += 1
@@ -277,7 +284,7 @@ def run_inference(predictor, cfg, split: str, out: str | Path, subset: list[str]
         missing = wanted - set(uids)
         counts["not_in_split"] = len(missing)
     summary = {"method": predictor.name, "checkpoint": str(predictor.checkpoint), "split": split, "inputs": inputs,
-               "grow_boxes": getattr(predictor, "grow_boxes", None),
+               "grow_boxes": getattr(predictor, "grow_boxes", None), "settings": getattr(predictor, "settings", None),
                **summarize(preds, counts, failures)}
     atomic_write_text(out / SUMMARY_FILE, json.dumps(summary, indent=1))
     return summary

@@ -90,7 +90,7 @@ class ModelPredictor:
     name = "pixarmesh"
 
     def __init__(self, model, tokenizer, sampling, device, checkpoint: str, layout: str = "pred",
-                 gt_face_counts: bool = False, grow_boxes: float | None = None):
+                 gt_face_counts: bool = False, grow_boxes: float | None = None, weights_sha256: str | None = None):
         if layout not in ("pred", "gt"):
             raise ValueError(f"layout must be 'pred' or 'gt', got {layout!r}")
         check_grow_boxes(grow_boxes, layout)
@@ -99,6 +99,9 @@ class ModelPredictor:
         self.device, self.checkpoint = device, checkpoint
         self.layout, self.gt_face_counts = layout, gt_face_counts
         self.needs_corners, self.needs_face_counts = layout == "gt", gt_face_counts
+        # recorded with each prediction; a resumed run must match them (`runner.run_inference`)
+        self.settings = {"weights_sha256": weights_sha256, "gt_face_counts": gt_face_counts,
+                         "sampling": {k: getattr(sampling, k) for k in ("temperature", "top_k", "top_p", "max_new_tokens", "seed")}}
 
     def predict(self, samples: list[dict], keys: list[int], truths: list[ObjectTruth], context=None) -> list[PlacedObject]:
         """Placed objects for the samples (one per object) of ONE image; `keys` are their object indices."""

@@ -39,6 +39,7 @@ __all__ = [
     "load_state_into",
     "read_weights",
     "resolve_weights_path",
+    "weights_sha256",
     "save_weights",
 ]
 
@@ -82,6 +83,17 @@ def resolve_weights_path(path: str | Path) -> Path:
         f"no weights at {p}: expected a .safetensors file, a checkpoint folder with {WEIGHTS}, "
         f"or a run directory with checkpoints/last/{WEIGHTS}"
     )
+
+
+def weights_sha256(path: str | Path) -> str:
+    """Hex SHA-256 of the weights file at `path` (see `resolve_weights_path`): which weights made a result."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    with open(resolve_weights_path(path), "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def read_weights(path: str | Path) -> dict[str, torch.Tensor]:

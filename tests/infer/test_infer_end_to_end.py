@@ -96,6 +96,26 @@ def test_overfit_model_reproduces_gt_meshes_and_boxes(overfit, tmp_path):
     assert (again["images"]["done"], again["images"]["skipped"]) == (0, 1)
     assert (out / uid / "prediction.json").stat().st_mtime_ns == stamp and again["coverage"] == 1.0
 
+    # ... but not into predictions made with other weights or other sampling: those are refused, untouched
+    import shutil
+
+    import torch
+
+    from pixarmesh.train.checkpoint import read_weights, save_weights, weights_sha256
+
+    other = tmp_path / "retrained"
+    shutil.copytree(run, other)
+    state = read_weights(other)
+    name = next(iter(state))
+    save_weights({**state, name: state[name] + 1e-3 * torch.ones_like(state[name])},
+                 other / "checkpoints" / "last" / "model.safetensors")
+    assert pred.settings["weights_sha256"] == weights_sha256(run) != weights_sha256(other)
+    with pytest.raises(ValueError, match=r"prediction.json was made with other settings: settings .*weights_sha256"):
+        infer(str(other), str(root), str(out), gt_face_counts=True, max_new_tokens=CAP)
+    with pytest.raises(ValueError, match=r"'temperature': 0\.0.*this run: .*'temperature': 1\.0"):
+        infer(str(run), str(root), str(out), gt_face_counts=True, max_new_tokens=CAP, temperature=1.0)
+    assert (out / uid / "prediction.json").stat().st_mtime_ns == stamp
+
 
 @pytest.mark.slow
 def test_gt_layout_forces_the_quantized_gt_boxes(overfit, tmp_path):
