@@ -1,6 +1,7 @@
 """How far a checkpoint has learned its object sequences, and how long greedy decoding follows them.
 
-Over the objects of a split (GT depth and masks, no augmentation, GT face counts), one
+Over the objects of a split (GT depth and masks, no augmentation; face counts unknown as in `infer`,
+or the GT ones with `--face-counts gt`), one
 teacher-forced pass per batch gives the grammar-constrained arg-max after every GT prefix, which is
 the token greedy decoding would choose there (`pixarmesh.eval.sequence_diagnostics`). Printed:
 - pose and mesh accuracy, and the mesh accuracy by token position;
@@ -12,7 +13,8 @@ the test split to see whether it knows which mesh an object is:
 
     .venv/bin/python scripts/sequence_diagnostics.py --checkpoint runs/demo/stage2 --data data/toy --split train
 
-Writes `--out` (default: sequence_diagnostics_SPLIT.json in the checkpoint's run dir).
+Writes `--out` (default: sequence_diagnostics_SPLIT_STEP.json in the checkpoint's run dir, STEP the
+folder of the weights that were loaded: step_00000400, last, ...).
 """
 
 from __future__ import annotations
@@ -31,6 +33,16 @@ from pixarmesh.data.dataset import ObjectDataset  # noqa: E402
 from pixarmesh.eval.sequence_diagnostics import greedy_hits, summarize  # noqa: E402
 from pixarmesh.infer.loading import find_run_config, load_inference_model  # noqa: E402
 from pixarmesh.io import atomic_write_text  # noqa: E402
+from pixarmesh.train.checkpoint import resolve_weights_path  # noqa: E402
+
+
+def _at_least(low: int):
+    def parse(text: str) -> int:
+        value = int(text)
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be >= {low}, got {value}")
+        return value
+    return parse
 
 
 def main(argv=None) -> int:
@@ -38,10 +50,12 @@ def main(argv=None) -> int:
     p.add_argument("--checkpoint", required=True, help="run dir, step folder or model.safetensors")
     p.add_argument("--data", required=True, help="dataset root")
     p.add_argument("--split", default="test")
-    p.add_argument("--batch", type=int, default=16, help="objects per forward pass")
-    p.add_argument("--max-objects", type=int, default=None, help="score only the first N objects of the split")
-    p.add_argument("--prefixes", type=int, nargs="+", default=[0, 6, 24],
+    p.add_argument("--batch", type=_at_least(1), default=16, help="objects per forward pass")
+    p.add_argument("--max-objects", type=_at_least(1), default=None, help="score only the first N objects of the split")
+    p.add_argument("--prefixes", type=_at_least(0), nargs="+", default=[0, 6, 24],
                    help="mesh tokens forced after the pose before greedy decoding is compared")
+    p.add_argument("--face-counts", choices=("unknown", "gt"), default="unknown",
+                   help="condition on face count 0 = unknown (as `infer` does) or on the GT counts (`infer --gt-face-counts`)")
     p.add_argument("--out", default=None, help="JSON path (default: RUN/sequence_diagnostics_SPLIT.json)")
     args = p.parse_args(argv)
 
@@ -59,7 +73,13 @@ def main(argv=None) -> int:
     for start in range(0, n, args.batch):
         samples = [ds[i] for i in range(start, min(start + args.batch, n))]
         batch = {k: (v.to(device) if hasattr(v, "to") else v) for k, v in collate_objects(samples, tok.pad_id).items()}
-        h, v = greedy_hits(model, batch, grammar, tok.pad_id)  # (B, T - 1) each
+        try:
+            h, v = greedy_hits(model, batch, grammar, tok.pad_id,
+                               batch["num_faces"] if args.face_counts == "gt" else None)  # (B, T - 1) each
+        except ValueError as e:
+            ids = ", ".join(f"row {start + i} = {s['uid']} inst {s['inst_id']} ({s['model_id']})" for i, s in enumerate(samples))
+            print(f"error: objects {start}..{start + len(samples) - 1} of {args.split} ({ids}): {e}", file=sys.stderr)
+            return 2
         hits.append(h.cpu().numpy())
         valid.append(v.cpu().numpy())
         width = max(width, h.shape[1])
@@ -68,13 +88,16 @@ def main(argv=None) -> int:
         return np.concatenate([np.pad(x, ((0, 0), (0, width - x.shape[1]))) for x in parts])
 
     mesh_start = tok.pose_length + 2  # <bos> pose <sep>
-    result = {"checkpoint": str(args.checkpoint), "split": args.split,
+    weights = resolve_weights_path(args.checkpoint)
+    result = {"checkpoint": str(args.checkpoint), "weights": str(weights), "split": args.split,
+              "face_counts": args.face_counts,
               **summarize(stack(hits), stack(valid), mesh_start, prefixes=args.prefixes)}
 
     def pct(x):
         return "  —  " if x is None else f"{100 * x:5.1f}"
 
-    print(f"{result['objects']} objects of {args.split}; greedy arg-max after the GT prefix (teacher-forced):")
+    print(f"{result['objects']} objects of {args.split}, {weights}, face counts {args.face_counts}; "
+          "greedy arg-max after the GT prefix (teacher-forced):")
     print(f"  pose accuracy {pct(result['pose_accuracy'])} %   mesh accuracy {pct(result['mesh_accuracy'])} %")
     print("  mesh accuracy by token position: "
           + ", ".join(f"{k} {pct(v)} %" for k, v in result["mesh_accuracy_by_position"].items()))
@@ -83,7 +106,8 @@ def main(argv=None) -> int:
         if r["objects"]:
             print(f"    k = {k:3d}: mean {r['mean']:7.1f}, median {r['median']:6.0f}, "
                   f"reproduced to the end {pct(r['exact'])} % of {r['objects']}")
-    out = Path(args.out) if args.out else find_run_config(args.checkpoint).parent / f"sequence_diagnostics_{args.split}.json"
+    default = f"sequence_diagnostics_{args.split}_{weights.parent.name}.json"
+    out = Path(args.out) if args.out else find_run_config(args.checkpoint).parent / default
     atomic_write_text(out, json.dumps(result, indent=1) + "\n")
     print(f"wrote {out}")
     return 0

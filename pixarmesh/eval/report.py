@@ -36,6 +36,7 @@ def run_eval(pred_dirs: list[str | Path], data_root: str | Path, out: str | Path
     main = summary_of(runs[0])
     baselines = [summary_of(r) for r in runs[len(pred_dirs):]]
     same = [b for b in baselines if b["inputs"] == main["inputs"]] or baselines
+    same.sort(key=lambda b: b.get("method") != "baseline")  # the class baseline first, when there are several
     metrics = {**main, **({"baseline": same[0]} if same else {}), "runs": [summary_of(r) for r in runs]}
     atomic_write_text(out / "metrics.json", json.dumps(metrics, indent=2))
     atomic_write_text(out / "details.json", json.dumps(

@@ -27,34 +27,43 @@ MESH_WINDOWS = ((0, 8), (8, 32), (32, 128), (128, 512), (512, None))
 
 
 @torch.no_grad()
-def greedy_hits(model, batch: dict, grammar, pad_id: int) -> tuple[torch.Tensor, torch.Tensor]:
+def greedy_hits(model, batch: dict, grammar, pad_id: int, num_faces: torch.Tensor | None = None,
+                chunk: int = 256) -> tuple[torch.Tensor, torch.Tensor]:
     """(hits (B, T - 1) bool, valid (B, T - 1) bool) for the targets tokens[:, 1:] of `batch`.
 
     hits[b, j]: the grammar-constrained arg-max of the logits after tokens[b, : j + 1] is tokens[b, j + 1].
-    valid[b, j]: tokens[b, j + 1] is a real target (not `pad_id`). A GT sequence the grammar rejects is
-    a ValueError naming its rows.
+    valid[b, j]: tokens[b, j + 1] is a real target (not `pad_id`). `num_faces` (B,) conditions on face
+    counts as `generate_objects` does (None: 0 = unknown, what `infer` uses). The grammar masks are
+    applied `chunk` positions at a time, so no (B, T, V) mask is held. A GT sequence the grammar
+    rejects is a ValueError naming the row, the position and the token.
     """
     was_training = model.training
     model.eval()
     try:
         cond = model.encode(batch)  # (B, L, D)
         tokens = batch["tokens"]  # (B, T) <bos> pose <sep> mesh <eos> <pad>...
-        logits, _ = model.decoder(tokens[:, :-1], cond, num_faces=batch.get("num_faces"))  # (B, T - 1, V)
+        logits, _ = model.decoder(tokens[:, :-1], cond, num_faces=num_faces)  # (B, T - 1, V)
     finally:
         model.train(was_training)
     allowed, next_state = grammar.torch_tables(tokens.device)  # (S, V), (S, V)
     state = torch.full((tokens.shape[0],), grammar.start, dtype=torch.long, device=tokens.device)  # (B,)
-    masks = []
+    states = []
     for j in range(tokens.shape[1] - 1):
         state = next_state[state, tokens[:, j]]  # the state after tokens[:, : j + 1]
-        masks.append(allowed[state])  # (B, V)
-    mask = torch.stack(masks, dim=1)  # (B, T - 1, V)
-    choice = logits.float().masked_fill(~mask, float("-inf")).argmax(-1)  # (B, T - 1)
+        states.append(state)
+    states = torch.stack(states, dim=1)  # (B, T - 1)
     targets = tokens[:, 1:]  # (B, T - 1)
     valid = targets != pad_id
-    rejected = valid & ~mask.gather(-1, targets[..., None])[..., 0]
+    rejected = valid & ~allowed[states, targets]  # (B, T - 1)
     if bool(rejected.any()):
-        raise ValueError(f"GT sequences the grammar rejects in rows {rejected.any(1).nonzero()[:, 0].tolist()}")
+        rows = rejected.any(1).nonzero()[:, 0].tolist()
+        where = [(r, int(rejected[r].nonzero()[0, 0]) + 1) for r in rows]
+        raise ValueError("GT sequences the grammar rejects: " + ", ".join(
+            f"row {r} at token {t} (id {int(tokens[r, t])})" for r, t in where))
+    choice = torch.empty_like(targets)
+    for a in range(0, targets.shape[1], chunk):
+        mask = allowed[states[:, a:a + chunk]]  # (B, c, V)
+        choice[:, a:a + chunk] = logits[:, a:a + chunk].float().masked_fill_(~mask, float("-inf")).argmax(-1)
     return (choice == targets) & valid, valid
 
 
@@ -67,7 +76,9 @@ def agreeing_run(hits: np.ndarray, valid: np.ndarray, forced: int) -> tuple[np.n
     hits, valid = np.asarray(hits, bool), np.asarray(valid, bool)
     if forced < 1:
         raise ValueError(f"at least <bos> is forced, got forced={forced}")
-    rest_hit, rest_valid = hits[:, forced - 1:], valid[:, forced - 1:]  # (B, R)
+    rest_hit, rest_valid = hits[:, forced - 1:], valid[:, forced - 1:]  # (B, R), R may be 0
+    if rest_hit.shape[1] == 0:  # everything forced: nothing left to disagree on
+        return np.zeros(len(hits), np.int64), np.ones(len(hits), bool)
     miss = rest_valid & ~rest_hit
     first = np.where(miss.any(1), miss.argmax(1), rest_valid.sum(1))  # (B,) index of the first miss
     return first.astype(np.int64), ~miss.any(1)
@@ -77,8 +88,8 @@ def summarize(hits: np.ndarray, valid: np.ndarray, mesh_start: int, prefixes=(0,
               windows=MESH_WINDOWS) -> dict:
     """Accuracy and agreeing runs of a split's hits; `mesh_start`: tokens up to and including `<sep>`.
 
-    Keys: `objects`, `pose_accuracy` (the pose tokens and `<sep>`), `mesh_accuracy` (mesh tokens and
-    `<eos>`), `mesh_accuracy_by_position` ({"a-b": accuracy or None} over the windows of mesh target
+    Keys: `objects`, `pose_accuracy` (the pose tokens and `<sep>`, which the grammar forces),
+    `mesh_accuracy` (mesh tokens and `<eos>`), `mesh_accuracy_by_position` ({"a-b": accuracy or None} over the windows of mesh target
     positions), and `after_prefix` ({k: {"objects" with targets left, their "mean" and "median" agreeing
     tokens and "exact" fraction}} with the pose and the first k mesh tokens forced).
     """

@@ -163,11 +163,13 @@ class BaselinePredictor:
     """Per object: the class mean-size box (yaw 0) at the observed centroid, holding the class medoid.
 
     `use_classes=False`: the all-classes box size and medoid for every object (no class labels used).
+    `stats` may be set after construction (`infer.commands.baseline` checks the output folder first).
     """
 
     needs_corners = needs_face_counts = False
 
-    def __init__(self, stats: BaselineStats, checkpoint: str, use_classes: bool = True, settings: dict | None = None):
+    def __init__(self, stats: BaselineStats | None, checkpoint: str, use_classes: bool = True,
+                 settings: dict | None = None):
         self.stats, self.checkpoint, self.use_classes = stats, checkpoint, use_classes
         self.settings = settings  # how the statistics were fitted, recorded with each prediction
         self.name = "baseline" if use_classes else "baseline_no_classes"

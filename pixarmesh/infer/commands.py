@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pixarmesh.infer.runner import read_subset, run_inference
+from pixarmesh.infer.runner import check_resumable, read_subset, run_inference, run_inputs, run_settings
 
 __all__ = ["infer", "baseline"]
 
@@ -44,12 +44,13 @@ def baseline(data: str, out: str, split: str = "test", subset: str | None = None
 
     cfg = inference_config(None, data, depth, masks, ["data.object_points=64", "data.scene_points=64"])
     train_split = train_split or cfg.data.train_split
-    reader = PackedReader(data)
-    stats = fit_baseline(reader, reader.root / cfg.data.processed_dir, train_split, max_candidates, points, seed)
-    Path(out).mkdir(parents=True, exist_ok=True)
-    write_stats(Path(out) / "baseline_stats.json", stats, train_split)
-    predictor = BaselinePredictor(stats, f"baseline fitted on split {train_split!r} of {data}", use_classes,
+    predictor = BaselinePredictor(None, f"baseline fitted on split {train_split!r} of {data}", use_classes,
                                   {"train_split": train_split, "max_candidates": max_candidates, "points": points, "seed": seed})
+    check_resumable(out, run_settings(predictor, run_inputs(cfg, "pred")))  # before the (slow) fit and its file
+    reader = PackedReader(data)
+    predictor.stats = fit_baseline(reader, reader.root / cfg.data.processed_dir, train_split, max_candidates, points, seed)
+    Path(out).mkdir(parents=True, exist_ok=True)
+    write_stats(Path(out) / "baseline_stats.json", predictor.stats, train_split)
     ids = read_subset(subset, data) if subset else None
     return run_inference(predictor, cfg, split, out, ids, layout="pred")
 

@@ -52,7 +52,8 @@ from pixarmesh.infer.preview import render_reconstruction, write_preview
 from pixarmesh.infer.scene import ObjectTruth, PlacedObject
 from pixarmesh.io import atomic_write_text
 
-__all__ = ["ImageContext", "run_inference", "read_subset", "summarize", "SUMMARY_FILE"]
+__all__ = ["ImageContext", "run_inference", "run_settings", "run_inputs", "check_resumable", "read_subset", "summarize",
+           "SUMMARY_FILE"]
 
 log = logging.getLogger(__name__)
 SUMMARY_FILE = "summary.json"
@@ -222,20 +223,36 @@ def summarize(preds: list[ImagePrediction], counts: dict, image_failures: dict) 
     }
 
 
-def _check_same_settings(found: ImagePrediction, folder: Path, predictor, inputs: dict) -> None:
-    """ValueError when a finished image in the output folder was made with other settings than this run's.
+def run_settings(predictor, inputs: dict) -> dict:
+    """What a finished image must have been made with for a run of `predictor` on `inputs` to reuse it."""
+    return {"method": predictor.name, "inputs": dict(inputs), "grow_boxes": getattr(predictor, "grow_boxes", None),
+            "settings": getattr(predictor, "settings", None)}
 
-    Compared: method, inputs, box growth and, when the file records them (older files do not), the
-    predictor's other settings (the model's weights digest and sampling options).
+
+def run_inputs(cfg, layout: str) -> dict:
+    """The `inputs` record of a run: depth and masks of the config, and the layout."""
+    return {"depth": cfg.data.depth, "masks": cfg.data.masks, "layout": layout}
+
+
+def check_resumable(out: str | Path, want: dict) -> None:
+    """ValueError when a finished image under `out` was made with other settings than `want` (`run_settings`).
+
+    Compared: method, inputs, box growth and, when the file records them (files written before
+    settings were recorded do not), the predictor's other settings: the model's weights digest and
+    sampling options, the baseline's fitting options. Unreadable files are left to be redone.
     """
-    want = {"method": predictor.name, "inputs": inputs, "grow_boxes": getattr(predictor, "grow_boxes", None)}
-    have = {"method": found.method, "inputs": dict(found.inputs), "grow_boxes": found.grow_boxes}
-    if found.settings is not None:
-        want["settings"], have["settings"] = getattr(predictor, "settings", None), found.settings
-    diff = [f"{k} {have[k]!r} (this run: {want[k]!r})" for k in want if have[k] != want[k]]
-    if diff:
-        raise ValueError(f"{folder / PREDICTION_FILE} was made with other settings: {'; '.join(diff)}. "
-                         f"Write to another --out, or delete {folder.parent} to start over")
+    for path in sorted(Path(out).glob(f"*/{PREDICTION_FILE}")):
+        try:
+            found = read_prediction(path)
+        except PredictionError:
+            continue
+        have = {"method": found.method, "inputs": dict(found.inputs), "grow_boxes": found.grow_boxes,
+                "settings": found.settings}
+        keys = [k for k in want if k != "settings" or found.settings is not None]
+        diff = [f"{k} {have[k]!r} (this run: {want[k]!r})" for k in keys if have[k] != want[k]]
+        if diff:
+            raise ValueError(f"{path} was made with other settings: {'; '.join(diff)}. "
+                             f"Write to another --out, or delete {Path(out)} to start over")
 
 
 def run_inference(predictor, cfg, split: str, out: str | Path, subset: list[str] | None = None,
@@ -249,27 +266,23 @@ def run_inference(predictor, cfg, split: str, out: str | Path, subset: list[str]
         by_row[row].append((i, k))
     uids = ds.reader.object_table(split)["uid"]
     wanted = None if subset is None else set(subset)
-    inputs = {"depth": cfg.data.depth, "masks": cfg.data.masks, "layout": layout}
+    inputs = run_inputs(cfg, layout)
+    check_resumable(out, run_settings(predictor, inputs))  # before any new work is written
     counts = {"selected": 0, "done": 0, "skipped": 0, "failed": 0}
     failures: Counter = Counter()
-    selected = [(row, uid) for row, uid in enumerate(uids) if wanted is None or uid in wanted]
-    finished = {}  # uid -> prediction found in `out`, all checked before any new work is written
-    for _, uid in selected:
-        if (out / uid / PREDICTION_FILE).is_file():
-            try:
-                finished[uid] = read_prediction(out / uid)
-            except PredictionError as e:  # a broken earlier result is redone
-                log.warning("redoing %s: %s", uid, e)
-                continue
-            _check_same_settings(finished[uid], out / uid, predictor, inputs)
     preds = []
-    for row, uid in selected:
+    for row, uid in enumerate(uids):
+        if wanted is not None and uid not in wanted:
+            continue
         counts["selected"] += 1
         folder = out / uid
-        if uid in finished:
-            preds.append(finished[uid])
-            counts["skipped"] += 1
-            continue
+        if (folder / PREDICTION_FILE).is_file():
+            try:
+                preds.append(read_prediction(folder))
+                counts["skipped"] += 1
+                continue
+            except PredictionError as e:  # a broken earlier result is redone
+                log.warning("redoing %s: %s", uid, e)
         try:
             pred = _predict_image(predictor, ds, row, by_row.get(row, []), split, inputs, folder)
             write_prediction(folder, pred)

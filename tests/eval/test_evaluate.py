@@ -129,3 +129,5 @@ def test_run_label_names_the_inputs_and_grown_boxes():
     grown = {"method": "pixarmesh", "inputs": {"depth": "gt", "masks": "gt", "layout": "pred"}, "grow_boxes": 0.02}
     assert run_label(grown) == "PixARMesh (GT depth, GT masks, boxes grown to points)"
     assert run_label({**grown, "method": "baseline", "grow_boxes": None}) == "Baseline (class means) (GT depth, GT masks)"
+    assert (run_label({**grown, "method": "baseline_no_classes", "grow_boxes": None})
+            == "Baseline (all-class means, no labels) (GT depth, GT masks)")

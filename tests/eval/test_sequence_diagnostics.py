@@ -29,12 +29,12 @@ def _trained(steps: int):
     return model.eval(), tok, batch
 
 
-def _generated_run(model, tok, batch, forced: int) -> list[int]:
+def _generated_run(model, tok, batch, forced: int, num_faces="gt") -> list[int]:
     """Tokens greedy generation reproduces after `forced` GT tokens, before its first difference."""
     with torch.no_grad():
         cond = model.encode(batch)
     rows = generate_tokens(model.decoder, cond, tok.bos_id, tok.grammar(), SamplingConfig(max_new_tokens=200),
-                           num_faces=batch["num_faces"], prefix=batch["tokens"][:, :forced])
+                           num_faces=batch["num_faces"] if num_faces == "gt" else None, prefix=batch["tokens"][:, :forced])
     out = []
     for gt, row in zip(batch["tokens"].numpy(), rows, strict=True):
         gt = gt[gt != tok.pad_id]
@@ -47,7 +47,7 @@ def _generated_run(model, tok, batch, forced: int) -> list[int]:
 @pytest.mark.parametrize("steps", [0, 20, 30])
 def test_agreeing_runs_equal_what_forced_greedy_generation_reproduces(steps):
     model, tok, batch = _trained(steps)
-    hits, valid = (x.numpy() for x in greedy_hits(model, batch, tok.grammar(), tok.pad_id))
+    hits, valid = (x.numpy() for x in greedy_hits(model, batch, tok.grammar(), tok.pad_id, batch["num_faces"]))
     runs = []
     for forced in (1, 10, MESH_START, MESH_START + 4, MESH_START + 9):
         run, _ = agreeing_run(hits, valid, forced)
@@ -55,18 +55,22 @@ def test_agreeing_runs_equal_what_forced_greedy_generation_reproduces(steps):
         runs += run.tolist()
     if steps:
         assert len(set(runs)) > 2  # a partly learned model: runs of different lengths, not all 0 or all complete
+    # unknown face counts (what `infer` uses): the same equivalence
+    hits, valid = (x.numpy() for x in greedy_hits(model, batch, tok.grammar(), tok.pad_id, None))
+    for forced in (MESH_START, MESH_START + 4):
+        assert agreeing_run(hits, valid, forced)[0].tolist() == _generated_run(model, tok, batch, forced, None)
 
 
 def test_a_memorized_batch_is_reproduced_exactly_and_an_untrained_one_is_not():
     model, tok, batch = _trained(150)
-    hits, valid = (x.numpy() for x in greedy_hits(model, batch, tok.grammar(), tok.pad_id))
+    hits, valid = (x.numpy() for x in greedy_hits(model, batch, tok.grammar(), tok.pad_id, batch["num_faces"]))
     s = summarize(hits, valid, MESH_START, prefixes=(0, 6))
     assert s["pose_accuracy"] == 1.0 and s["mesh_accuracy"] == 1.0 and s["after_prefix"][0]["exact"] == 1.0
     lengths = (batch["tokens"] != tok.pad_id).sum(1).numpy()
     assert s["after_prefix"][0]["mean"] == pytest.approx(float(np.mean(lengths - MESH_START)))
     assert _generated_run(model, tok, batch, MESH_START) == (lengths - MESH_START).tolist()
     model, tok, batch = _trained(0)
-    hits, valid = (x.numpy() for x in greedy_hits(model, batch, tok.grammar(), tok.pad_id))
+    hits, valid = (x.numpy() for x in greedy_hits(model, batch, tok.grammar(), tok.pad_id, batch["num_faces"]))
     s = summarize(hits, valid, MESH_START)
     assert s["mesh_accuracy"] < 0.5 and s["after_prefix"][0]["exact"] == 0.0
     assert hits[:, MESH_START - 2].all()  # <sep>, the only token the grammar allows after the pose, is always hit
@@ -80,6 +84,8 @@ def test_agreeing_run_and_summary_hand_example():
     assert run.tolist() == [2, 3] and exact.tolist() == [False, True]
     run, exact = agreeing_run(hits, valid, 4)
     assert run.tolist() == [1, 0] and exact.tolist() == [True, True]
+    run, exact = agreeing_run(hits, valid, 9)  # all forced, past the end
+    assert run.tolist() == [0, 0] and exact.tolist() == [True, True]
     with pytest.raises(ValueError, match="forced"):
         agreeing_run(hits, valid, 0)
     # mesh_start 2: target 0 is the "pose" part; mesh targets are 1.. (row 0: 1, 0, 1; row 1: 1, 1)
@@ -93,5 +99,5 @@ def test_agreeing_run_and_summary_hand_example():
 def test_a_sequence_the_grammar_rejects_is_named():
     model, tok, batch = _trained(0)
     batch["tokens"][1, 5] = tok.eos_id  # <eos> inside the pose
-    with pytest.raises(ValueError, match=r"rows \[1\]"):
-        greedy_hits(model, batch, tok.grammar(), tok.pad_id)
+    with pytest.raises(ValueError, match=r"rejects: row 1 at token 5 \(id 2\)$"):
+        greedy_hits(model, batch, tok.grammar(), tok.pad_id, batch["num_faces"])

@@ -159,12 +159,14 @@ def test_a_rerun_with_other_settings_into_the_same_folder_is_refused(baseline_ru
     root, out, _ = baseline_run
     target = tmp_path / "pred"
     shutil.copytree(out, target)
-    stamps = {p: p.stat().st_mtime_ns for p in target.rglob("*") if p.is_file() and p.name != "baseline_stats.json"}
+    stamps = {p: p.stat().st_mtime_ns for p in target.rglob("*") if p.is_file()}
     with pytest.raises(ValueError, match=r"method 'baseline' \(this run: 'baseline_no_classes'\)"):
         baseline(str(root), str(target), use_classes=False)
     with pytest.raises(ValueError, match=r"'depth': 'gt'.*\(this run: \{'depth': 'pred'"):
         baseline(str(root), str(target), depth="pred")
-    # the refused runs wrote no prediction, and the same settings still resume
+    with pytest.raises(ValueError, match=r"'max_candidates': 32.*this run: .*'max_candidates': 1"):
+        baseline(str(root), str(target), max_candidates=1)
+    # the refused runs wrote nothing (not even the statistics), and the same settings still resume
     assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
     again = baseline(str(root), str(target))
     assert again["images"]["done"] == 0 and again["images"]["skipped"] == again["images"]["selected"]

@@ -73,7 +73,7 @@ def test_reconstruct_photo_to_glb(tiny_model_dirs, tiny_checkpoint, tmp_path, ca
     assert pred["grow_boxes"] == doc["grow_boxes"] == 0.02
 
 
-def test_reconstruct_fails_at_once_on_missing_inputs(tiny_model_dirs, tiny_checkpoint, tmp_path, capsys):
+def test_reconstruct_fails_at_once_on_missing_inputs(tiny_model_dirs, tiny_checkpoint, tmp_path, capsys, monkeypatch):
     photo = tmp_path / "room.png"
     cv2.imwrite(str(photo), np.zeros((40, 50, 3), np.uint8))
     assert main(_args(tiny_model_dirs, photo, tmp_path / "no-run", tmp_path / "a")) == 2
@@ -81,6 +81,12 @@ def test_reconstruct_fails_at_once_on_missing_inputs(tiny_model_dirs, tiny_check
     d = {**tiny_model_dirs, "segmenter": tmp_path / "no-sam"}
     assert main(_args(d, photo, tiny_checkpoint, tmp_path / "b")) == 2
     assert "facebook/sam-vit-huge" in capsys.readouterr().err and not (tmp_path / "b").exists()
+    import pixarmesh.perception.reconstruct as rec
+
+    def no_perception(*a, **k):
+        raise AssertionError("perception ran before the arguments were checked")
+
+    monkeypatch.setattr(rec, "load_perception_models", no_perception)
     assert main([*_args(tiny_model_dirs, photo, tiny_checkpoint, tmp_path / "q"), "--grow-boxes", "0.5"]) == 2
     assert "grow_boxes is a quantile in [0, 0.5), got 0.5" in capsys.readouterr().err and not (tmp_path / "q").exists()
     (tmp_path / "bad.jpg").write_bytes(b"junk")
@@ -97,5 +103,6 @@ def test_reconstruct_without_detections_writes_no_scene(tiny_model_dirs, tiny_ch
     assert main(args) == 0
     doc = json.loads((tmp_path / "rec" / "objects.json").read_text())
     assert doc["scene"] is None and doc["objects"] == [] and doc["failed_objects"] == []
+    assert doc["grow_boxes"] is None  # the default: boxes as decoded
     assert any("no furniture instance" in w for w in doc["warnings"])
     assert not (tmp_path / "rec" / "scene.glb").exists() and (tmp_path / "rec" / "preview.png").is_file()
