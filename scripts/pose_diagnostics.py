@@ -8,7 +8,8 @@ and with greedy stage-1 decoding (`<bos> pose <sep>` only):
 
     .venv/bin/python scripts/pose_diagnostics.py --checkpoint runs/demo/stage1 --data data/toy [--split test]
 
-Prints the tables and writes `--out` (default: pose_diagnostics_SPLIT.json in the checkpoint's run dir).
+Prints the tables and writes `--out` (default: pose_diagnostics_SPLIT_STEP.json in the checkpoint's run dir,
+STEP the folder of the weights that were loaded: step_00000600, last, ...).
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from pixarmesh.eval.pose_diagnostics import iou_decomposition, pose_token_errors
 from pixarmesh.infer.loading import find_run_config, load_inference_model  # noqa: E402
 from pixarmesh.io import atomic_write_text  # noqa: E402
 from pixarmesh.models.generate import SamplingConfig, generate_objects  # noqa: E402
+from pixarmesh.train.checkpoint import resolve_weights_path  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -36,7 +38,7 @@ def main(argv=None) -> int:
     p.add_argument("--data", required=True, help="dataset root")
     p.add_argument("--split", default="test")
     p.add_argument("--batch", type=int, default=16, help="objects per forward pass")
-    p.add_argument("--out", default=None, help="JSON path (default: RUN/pose_diagnostics_SPLIT.json)")
+    p.add_argument("--out", default=None, help="JSON path (default: RUN/pose_diagnostics_SPLIT_STEP.json)")
     args = p.parse_args(argv)
 
     cfg, model, tok = load_inference_model(args.checkpoint, args.data)
@@ -58,7 +60,8 @@ def main(argv=None) -> int:
     nll, err = np.concatenate(nlls), np.concatenate(errs).astype(np.float64)  # (N, P + 1), (N, P)
     iou = {k: float(np.mean([d[k] for d in parts])) for k in parts[0]}
     per_corner = tok.pose_length // 8  # tokens per corner (3 EdgeRunner, 2 BPT)
-    result = {"checkpoint": str(args.checkpoint), "split": args.split, "objects": len(parts),
+    weights = resolve_weights_path(args.checkpoint)
+    result = {"checkpoint": str(args.checkpoint), "weights": str(weights), "split": args.split, "objects": len(parts),
               "pose_nll": nll[:, : tok.pose_length].mean(0).reshape(8, per_corner).round(4).tolist(),
               "sep_nll": float(nll[:, -1].mean()), "bin_error": err.mean(0).reshape(8, per_corner).round(3).tolist(),
               "box_iou": iou}
@@ -71,7 +74,8 @@ def main(argv=None) -> int:
               + "  ".join(f"{v:6.2f}" for v in result["bin_error"][c]))
     names = {"iou": "as decoded", "grown": "grown to the observed points"}
     print("greedy boxes: " + ", ".join(f"IoU {names.get(k, 'with ' + k.replace('_', ' '))} {v:.3f}" for k, v in iou.items()))
-    out = Path(args.out) if args.out else find_run_config(args.checkpoint).parent / f"pose_diagnostics_{args.split}.json"
+    default = f"pose_diagnostics_{args.split}_{weights.parent.name}.json"
+    out = Path(args.out) if args.out else find_run_config(args.checkpoint).parent / default
     atomic_write_text(out, json.dumps(result, indent=1) + "\n")
     print(f"wrote {out}")
     return 0

@@ -188,3 +188,25 @@ def test_grown_boxes_hold_the_observed_points_and_are_recorded(overfit, tmp_path
         assert (inner >= lo - 1e-6).all() and (inner <= hi + 1e-6).all()
     with pytest.raises(ValueError, match="GT layout"):
         infer(str(run), str(root), str(tmp_path / "bad"), layout="gt", grow_boxes=0.02, max_new_tokens=CAP)
+
+
+@pytest.mark.slow
+def test_sequence_diagnostics_script_sees_a_memorized_split(overfit, tmp_path, capsys):
+    """The overfit model generates its GT back (test above), so the script finds every mesh token right."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("sequence_diagnostics", REPO / "scripts" / "sequence_diagnostics.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    root, run, cfg, gt = overfit
+    out = tmp_path / "diag.json"
+    assert script.main(["--checkpoint", str(run), "--data", str(root), "--split", "test", "--batch", "2",
+                        "--face-counts", "gt", "--prefixes", "0", "6", "--out", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert result["objects"] == len(gt) == 3 and result["face_counts"] == "gt"
+    assert result["weights"].endswith("model.safetensors")
+    assert result["mesh_accuracy"] == 1.0 and result["after_prefix"]["0"]["exact"] == 1.0
+    lengths = [len(gt[i]["tokens"]) for i in range(len(gt))]
+    mesh_start = 2 + 24  # <bos>, the EdgeRunner pose, <sep>
+    assert result["after_prefix"]["0"]["mean"] == pytest.approx(np.mean(lengths) - mesh_start)
+    assert "reproduced to the end 100.0 % of 3" in capsys.readouterr().out
