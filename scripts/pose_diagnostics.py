@@ -15,7 +15,6 @@ STEP the folder of the weights that were loaded: step_00000600, last, ...).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -26,10 +25,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from pixarmesh.data.collate import collate_objects  # noqa: E402
 from pixarmesh.data.dataset import ObjectDataset  # noqa: E402
 from pixarmesh.eval.pose_diagnostics import iou_decomposition, pose_token_errors  # noqa: E402
-from pixarmesh.infer.loading import find_run_config, load_inference_model  # noqa: E402
-from pixarmesh.io import atomic_write_text  # noqa: E402
+from pixarmesh.infer.loading import load_inference_model, write_run_report  # noqa: E402
 from pixarmesh.models.generate import SamplingConfig, generate_objects  # noqa: E402
-from pixarmesh.train.checkpoint import resolve_weights_path  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -60,8 +57,7 @@ def main(argv=None) -> int:
     nll, err = np.concatenate(nlls), np.concatenate(errs).astype(np.float64)  # (N, P + 1), (N, P)
     iou = {k: float(np.mean([d[k] for d in parts])) for k in parts[0]}
     per_corner = tok.pose_length // 8  # tokens per corner (3 EdgeRunner, 2 BPT)
-    weights = resolve_weights_path(args.checkpoint)
-    result = {"checkpoint": str(args.checkpoint), "weights": str(weights), "split": args.split, "objects": len(parts),
+    result = {"checkpoint": str(args.checkpoint), "split": args.split, "objects": len(parts),
               "pose_nll": nll[:, : tok.pose_length].mean(0).reshape(8, per_corner).round(4).tolist(),
               "sep_nll": float(nll[:, -1].mean()), "bin_error": err.mean(0).reshape(8, per_corner).round(3).tolist(),
               "box_iou": iou}
@@ -74,10 +70,7 @@ def main(argv=None) -> int:
               + "  ".join(f"{v:6.2f}" for v in result["bin_error"][c]))
     names = {"iou": "as decoded", "grown": "grown to the observed points"}
     print("greedy boxes: " + ", ".join(f"IoU {names.get(k, 'with ' + k.replace('_', ' '))} {v:.3f}" for k, v in iou.items()))
-    default = f"pose_diagnostics_{args.split}_{weights.parent.name}.json"
-    out = Path(args.out) if args.out else find_run_config(args.checkpoint).parent / default
-    atomic_write_text(out, json.dumps(result, indent=1) + "\n")
-    print(f"wrote {out}")
+    print(f"wrote {write_run_report(args.checkpoint, f'pose_diagnostics_{args.split}', result, args.out)}")
     return 0
 
 

@@ -20,7 +20,6 @@ folder of the weights that were loaded: step_00000400, last, ...).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -31,9 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from pixarmesh.data.collate import collate_objects  # noqa: E402
 from pixarmesh.data.dataset import ObjectDataset  # noqa: E402
 from pixarmesh.eval.sequence_diagnostics import greedy_hits, summarize  # noqa: E402
-from pixarmesh.infer.loading import find_run_config, load_inference_model  # noqa: E402
-from pixarmesh.io import atomic_write_text  # noqa: E402
-from pixarmesh.train.checkpoint import resolve_weights_path  # noqa: E402
+from pixarmesh.infer.loading import load_inference_model, write_run_report  # noqa: E402
 
 
 def _at_least(low: int):
@@ -88,15 +85,14 @@ def main(argv=None) -> int:
         return np.concatenate([np.pad(x, ((0, 0), (0, width - x.shape[1]))) for x in parts])
 
     mesh_start = tok.pose_length + 2  # <bos> pose <sep>
-    weights = resolve_weights_path(args.checkpoint)
-    result = {"checkpoint": str(args.checkpoint), "weights": str(weights), "split": args.split,
+    result = {"checkpoint": str(args.checkpoint), "split": args.split,
               "face_counts": args.face_counts,
               **summarize(stack(hits), stack(valid), mesh_start, prefixes=args.prefixes)}
 
     def pct(x):
         return "  —  " if x is None else f"{100 * x:5.1f}"
 
-    print(f"{result['objects']} objects of {args.split}, {weights}, face counts {args.face_counts}; "
+    print(f"{result['objects']} objects of {args.split}, {args.checkpoint}, face counts {args.face_counts}; "
           "greedy arg-max after the GT prefix (teacher-forced):")
     print(f"  pose accuracy {pct(result['pose_accuracy'])} %   mesh accuracy {pct(result['mesh_accuracy'])} %")
     print("  mesh accuracy by token position: "
@@ -106,10 +102,7 @@ def main(argv=None) -> int:
         if r["objects"]:
             print(f"    k = {k:3d}: mean {r['mean']:7.1f}, median {r['median']:6.0f}, "
                   f"reproduced to the end {pct(r['exact'])} % of {r['objects']}")
-    default = f"sequence_diagnostics_{args.split}_{weights.parent.name}.json"
-    out = Path(args.out) if args.out else find_run_config(args.checkpoint).parent / default
-    atomic_write_text(out, json.dumps(result, indent=1) + "\n")
-    print(f"wrote {out}")
+    print(f"wrote {write_run_report(args.checkpoint, f'sequence_diagnostics_{args.split}', result, args.out)}")
     return 0
 
 

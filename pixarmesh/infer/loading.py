@@ -12,7 +12,7 @@ from pathlib import Path
 
 from pixarmesh.config import load_config
 
-__all__ = ["find_run_config", "load_inference_model", "inference_config"]
+__all__ = ["find_run_config", "load_inference_model", "inference_config", "write_run_report"]
 
 RUN_CONFIG = "config.yaml"
 
@@ -28,6 +28,22 @@ def find_run_config(checkpoint: str | Path) -> Path:
         if (c / RUN_CONFIG).is_file():
             return c / RUN_CONFIG
     raise FileNotFoundError(f"{checkpoint}: no {RUN_CONFIG} in {', '.join(str(c) for c in candidates)}")
+
+
+def write_run_report(checkpoint: str | Path, name: str, result: dict, out: str | Path | None = None) -> Path:
+    """Write a diagnostics `result` (JSON) to `out`, by default RUN/{name}_{weights folder}.json; returns the path.
+
+    The weights folder (step_00000400, last, ...) keeps reports of different checkpoints of a run apart.
+    """
+    import json
+
+    from pixarmesh.io import atomic_write_text
+    from pixarmesh.train.checkpoint import resolve_weights_path
+
+    weights = resolve_weights_path(checkpoint)
+    path = Path(out) if out else find_run_config(checkpoint).parent / f"{name}_{weights.parent.name}.json"
+    atomic_write_text(path, json.dumps({**result, "weights": str(weights)}, indent=1) + "\n")
+    return path
 
 
 def inference_config(config_path: str | Path | None, data_root: str | Path, depth: str, masks: str,
