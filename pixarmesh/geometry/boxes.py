@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["CORNER_SIGNS", "aabb_corners", "box_corners", "box_params", "rotation_y", "transform_points",
-           "fit_box_transform", "fit_affine_transform", "grow_box_to_points", "box_iou", "box_volume", "polygon_area",
+           "fit_box_transform", "fit_affine_transform", "check_grow_quantile", "grow_box_to_points", "box_iou", "box_volume", "polygon_area",
            "convex_hull_2d", "clip_convex_polygons"]
 
 # (8, 3): +1 where the corner takes the max of that axis, 0 where it takes the min
@@ -146,6 +146,12 @@ def box_params(corners) -> tuple[np.ndarray, np.ndarray, float]:
     return t[:3, 3].copy(), size, yaw
 
 
+def check_grow_quantile(quantile: float) -> None:
+    """ValueError unless `quantile` is a valid `grow_box_to_points` quantile, in [0, 0.5)."""
+    if not 0.0 <= quantile < 0.5:
+        raise ValueError(f"grow_boxes is a quantile in [0, 0.5), got {quantile}")
+
+
 def grow_box_to_points(corners, points, quantile: float = 0.0) -> np.ndarray:
     """(8, 3) corners of the box fitted to `corners` (8, 3), grown along its own axes to hold `points` (N, 3).
 
@@ -154,8 +160,7 @@ def grow_box_to_points(corners, points, quantile: float = 0.0) -> np.ndarray:
     range between their `quantile` and `1 - quantile` quantiles (0: all points; a little more is
     robust to mask and depth outliers). Yaw is kept; a box never shrinks. No points: the fitted box.
     """
-    if not 0.0 <= quantile < 0.5:
-        raise ValueError(f"quantile must be in [0, 0.5), got {quantile}")
+    check_grow_quantile(quantile)
     centre, size, yaw = box_params(_check_corners(corners, "corners"))
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if len(p) == 0:

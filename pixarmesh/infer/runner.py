@@ -4,8 +4,8 @@
 
 For each image of the split (or of the subset file's image ids) that has no `out/{uid}/prediction.json`
 yet (one made with other settings, such as another method, other weights, inputs, sampling or box
-growth, is an error, never mixed in): the data layer's inference samples of the image (one per GT object or predicted mask, scene
-normalization from the observed depth only) go to `predictor.predict` (the model: one batched call;
+growth, is an error, never mixed in: `check_resumable`): the data layer's inference samples of the
+image (one per GT object or predicted mask, scene normalization from the observed depth only) go to `predictor.predict` (the model: one batched call;
 the baseline: per-object boxes), then
 
     out/{uid}/objects/{index:03d}_{class}.ply   canonical meshes of the ok objects

@@ -20,7 +20,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from pixarmesh.geometry.boxes import aabb_corners, fit_box_transform, grow_box_to_points
+from pixarmesh.geometry.boxes import aabb_corners, check_grow_quantile, fit_box_transform, grow_box_to_points
 
 __all__ = ["PlacedObject", "ObjectTruth", "ModelPredictor", "check_grow_boxes", "place_mesh", "placed_from_generated"]
 
@@ -80,8 +80,8 @@ def check_grow_boxes(grow_boxes: float | None, layout: str = "pred") -> None:
     """ValueError unless `grow_boxes` is None or a quantile in [0, 0.5) used with a predicted layout."""
     if grow_boxes is not None and layout == "gt":
         raise ValueError("grow_boxes changes predicted boxes; with a GT layout there are none to grow")
-    if grow_boxes is not None and not 0.0 <= grow_boxes < 0.5:
-        raise ValueError(f"grow_boxes is a quantile in [0, 0.5), got {grow_boxes}")
+    if grow_boxes is not None:
+        check_grow_quantile(grow_boxes)
 
 
 class ModelPredictor:
@@ -99,9 +99,10 @@ class ModelPredictor:
         self.device, self.checkpoint = device, checkpoint
         self.layout, self.gt_face_counts = layout, gt_face_counts
         self.needs_corners, self.needs_face_counts = layout == "gt", gt_face_counts
-        # recorded with each prediction; a resumed run must match them (`runner.run_inference`)
+        # recorded with each prediction; a resumed run must match them (`runner.check_resumable`)
+        sampled = ("temperature", "top_k", "top_p", "max_new_tokens", "seed")
         self.settings = {"weights_sha256": weights_sha256, "gt_face_counts": gt_face_counts,
-                         "sampling": {k: getattr(sampling, k) for k in ("temperature", "top_k", "top_p", "max_new_tokens", "seed")}}
+                         "sampling": {k: getattr(sampling, k) for k in sampled}}
 
     def predict(self, samples: list[dict], keys: list[int], truths: list[ObjectTruth], context=None) -> list[PlacedObject]:
         """Placed objects for the samples (one per object) of ONE image; `keys` are their object indices."""

@@ -131,3 +131,16 @@ def test_run_label_names_the_inputs_and_grown_boxes():
     assert run_label({**grown, "method": "baseline", "grow_boxes": None}) == "Baseline (class means) (GT depth, GT masks)"
     assert (run_label({**grown, "method": "baseline_no_classes", "grow_boxes": None})
             == "Baseline (all-class means, no labels) (GT depth, GT masks)")
+
+
+def test_metrics_baseline_is_the_class_baseline_when_a_no_classes_run_is_given_first(toy_world, tmp_path):
+    from pixarmesh.eval.report import run_eval
+
+    for folder, method in (("pred", "pixarmesh"), ("agnostic", "baseline_no_classes"), ("classes", "baseline")):
+        write_perfect_predictions(toy_world, tmp_path / folder)
+        for f in (tmp_path / folder).glob("*/prediction.json"):
+            f.write_text(json.dumps({**json.loads(f.read_text()), "method": method}))
+    m = run_eval([tmp_path / "pred"], toy_world, tmp_path / "ev", SMALL,
+                 baseline_dirs=[tmp_path / "agnostic", tmp_path / "classes"], progress=False)
+    assert m["baseline"]["method"] == "baseline"
+    assert [r["method"] for r in m["runs"]] == ["pixarmesh", "baseline_no_classes", "baseline"]
