@@ -234,17 +234,20 @@ def run_inputs(cfg, layout: str) -> dict:
     return {"depth": cfg.data.depth, "masks": cfg.data.masks, "layout": layout}
 
 
-def check_resumable(out: str | Path, want: dict) -> None:
-    """ValueError when a finished image under `out` was made with other settings than `want` (`run_settings`).
+def check_resumable(out: str | Path, want: dict) -> dict[str, ImagePrediction]:
+    """The finished images under `out` by uid, or ValueError when one was made with other settings than `want`.
 
+    `want` comes from `run_settings`.
     Compared: method, inputs, box growth and, when the file records them (files written before
     settings were recorded do not), the predictor's other settings: the model's weights digest and
-    sampling options, the baseline's fitting options. Unreadable files are left to be redone.
+    sampling options, the baseline's fitting options. Unreadable files are left out (to be redone).
     """
+    finished = {}
     for path in sorted(Path(out).glob(f"*/{PREDICTION_FILE}")):
         try:
             found = read_prediction(path)
-        except PredictionError:
+        except PredictionError as e:
+            log.warning("redoing %s: %s", path.parent.name, e)
             continue
         have = {"method": found.method, "inputs": dict(found.inputs), "grow_boxes": found.grow_boxes,
                 "settings": found.settings}
@@ -253,6 +256,8 @@ def check_resumable(out: str | Path, want: dict) -> None:
         if diff:
             raise ValueError(f"{path} was made with other settings: {'; '.join(diff)}. "
                              f"Write to another --out, or delete {Path(out)} to start over")
+        finished[path.parent.name] = found
+    return finished
 
 
 def run_inference(predictor, cfg, split: str, out: str | Path, subset: list[str] | None = None,
@@ -267,7 +272,7 @@ def run_inference(predictor, cfg, split: str, out: str | Path, subset: list[str]
     uids = ds.reader.object_table(split)["uid"]
     wanted = None if subset is None else set(subset)
     inputs = run_inputs(cfg, layout)
-    check_resumable(out, run_settings(predictor, inputs))  # before any new work is written
+    finished = check_resumable(out, run_settings(predictor, inputs))  # before any new work is written
     counts = {"selected": 0, "done": 0, "skipped": 0, "failed": 0}
     failures: Counter = Counter()
     preds = []
@@ -276,13 +281,10 @@ def run_inference(predictor, cfg, split: str, out: str | Path, subset: list[str]
             continue
         counts["selected"] += 1
         folder = out / uid
-        if (folder / PREDICTION_FILE).is_file():
-            try:
-                preds.append(read_prediction(folder))
-                counts["skipped"] += 1
-                continue
-            except PredictionError as e:  # a broken earlier result is redone
-                log.warning("redoing %s: %s", uid, e)
+        if uid in finished:
+            preds.append(finished[uid])
+            counts["skipped"] += 1
+            continue
         try:
             pred = _predict_image(predictor, ds, row, by_row.get(row, []), split, inputs, folder)
             write_prediction(folder, pred)
