@@ -101,7 +101,9 @@ class ModelConfig:
 @dataclass
 class TrainConfig:
     run_dir: str = param("runs/default", "run directory: checkpoints, logs, the resolved config")
-    stage: Literal[1, 2] = param(2, "1: loss on <bos> pose <sep> only (layout bootstrapping); 2: full sequence")
+    stage: Literal[1, 2] = param(2, "1: loss on <bos> pose <sep> (layout bootstrapping; see stage1_mesh_tokens); 2: full sequence")
+    stage1_mesh_tokens: int = param(0, "stage 1 also trains on the first N tokens of `mesh <eos>`, whose start names the object "
+                                       "(0: pose only, the paper)")
     init_from: str | None = param(None, "checkpoint (folder or .safetensors) to initialize weights from")
     max_steps: int = param(30000, "optimizer steps")
     global_batch_size: int = param(64, "sequences per optimizer step over all ranks and accumulation")
@@ -131,6 +133,8 @@ class TrainConfig:
             raise ValueError("batch sizes must be positive")
         if self.pose_loss_weight < 0:
             raise ValueError(f"pose_loss_weight must be >= 0, got {self.pose_loss_weight}")
+        if self.stage1_mesh_tokens < 0:
+            raise ValueError(f"stage1_mesh_tokens must be >= 0, got {self.stage1_mesh_tokens}")
 
 
 @dataclass

@@ -119,6 +119,9 @@ def test_validation_errors(tmp_path):
     c = write(tmp_path / "c.yaml", "data:\n  train_bound: [0.9, 0.5]\n")
     with pytest.raises(ConfigError, match="train_bound"):
         load_config(c)
+    c = write(tmp_path / "m.yaml", "train:\n  stage1_mesh_tokens: -1\n")
+    with pytest.raises(ConfigError, match="stage1_mesh_tokens must be >= 0"):
+        load_config(c)
 
 
 def test_base_errors(tmp_path):

@@ -1,10 +1,16 @@
-# Demo stage 1: layout bootstrapping on the toy world (loss on <bos> pose <sep> only). The pose
-# prefix is short, so a large batch is cheap here; batch 32 learns the boxes much faster than 8 or 16
-# (old 48-room world: test box IoU 0.21 after 600 steps at batch 32, 0.16 after 900 at batch 16; this
-# config on the demo world: 0.26).
+# Demo stage 1: layout bootstrapping on the toy world (loss on <bos> pose <sep>), plus the first 48
+# mesh tokens (identity bootstrapping, off in the paper). The pose prefix is short, so a large batch is
+# cheap here; batch 32 learns the boxes much faster than 8 or 16 (old 48-room world: test box IoU 0.21
+# after 600 steps at batch 32, 0.16 after 900 at batch 16; this config on the demo world: 0.26 with
+# the pose alone).
 base: demo.yaml
 train:
   stage: 1
+  # The start of `mesh <eos>` names the object; 600 steps at batch 32 see 6x the objects of stage 2,
+  # so stage 2 starts from a model that reads which mesh it is from the points (val loss after stage 2
+  # 0.18 with 48 tokens, 0.22 with 24; test objects whose generated mesh starts as the right model's:
+  # 13 of 36 with 48, 0 of 36 with the pose alone)
+  stage1_mesh_tokens: 48
   run_dir: runs/demo/stage1
   max_steps: 600
   global_batch_size: 32

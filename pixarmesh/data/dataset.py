@@ -9,7 +9,8 @@ gravity-aligned scene frame (Y up; `augment.SceneTransform`):
 - `scene_points` (M, 3) / `scene_uv` (M, 2): all valid depth pixels of the image, M = data.scene_points;
 - `corners` (8, 3): the canonical mesh's AABB corners mapped canonical -> local (record centre / scale)
   -> world (transforms[i]) -> gravity (wrd2cam_rect) -> normalized;
-- `tokens` / `types`: `<bos> pose <sep> mesh <eos>` (stage 1: `<bos> pose <sep>`), `num_faces`;
+- `tokens` / `types`: `<bos> pose <sep> mesh <eos>` (stage 1: `<bos> pose <sep>` and the first
+  train.stage1_mesh_tokens tokens of `mesh <eos>`), `num_faces` (0 in stage 1);
 - `image` (H, W, 3) uint8 RGB (collate makes the float batch) and metadata (uid, inst_id, class_id, model_id, the scene transform).
 
 The scene normalization comes from the observed depth points only. Randomness: per image
@@ -130,6 +131,7 @@ class ObjectDataset:
         self.train = (split == self.data.train_split) if train is None else train
         self.augment = self.train and self.data.augment
         self.stage = cfg.train.stage if stage is None else stage
+        self.stage1_mesh_tokens = cfg.train.stage1_mesh_tokens  # the mesh start kept in stage-1 sequences
         self.seed = cfg.train.seed if seed is None else seed
         self.epoch = 0
         self.tok = tokenizer or tokenizer_from_config(cfg.tokenizer)
@@ -154,11 +156,13 @@ class ObjectDataset:
         return self._meshes[model_id]
 
     def _sequence_length(self, model_id: str) -> int:
-        if self.stage == 1:
+        if self.stage == 1 and not self.stage1_mesh_tokens:
             return self.tok.pose_length + 2
         n = self._mesh(model_id).record.get("tokens", {}).get(self.tok.name)
         if n is None:
             n = len(self._mesh_tokens(model_id))
+        if self.stage == 1:  # the first stage1_mesh_tokens of `mesh <eos>`
+            return self.tok.pose_length + 2 + min(self.stage1_mesh_tokens, int(n) + 1)
         return self.tok.pose_length + 3 + int(n)
 
     def _build_index(self) -> None:
@@ -333,7 +337,9 @@ class ObjectDataset:
         ob = rec.objects[k]
         corners = self.corners(state, k)
         if self.stage == 1:
-            tokens, types = build_object_sequence(self.tok, corners)
+            head = self.stage1_mesh_tokens
+            mesh = self._mesh_tokens(ob.model_id) if head else None
+            tokens, types = build_object_sequence(self.tok, corners, mesh, max_mesh_tokens=head if head else None)
             num_faces = 0
         else:
             tokens, types = build_object_sequence(self.tok, corners, self._mesh_tokens(ob.model_id))

@@ -1,6 +1,7 @@
 """The object sequence `<bos> pose <sep> mesh <eos>`, its parser, and per-token types.
 
-Stage-1 (layout bootstrapping) sequences are the prefix `<bos> pose <sep>`. Token types let the
+Stage-1 (layout bootstrapping) sequences are the prefix `<bos> pose <sep>`, optionally followed by the
+first few mesh tokens (`max_mesh_tokens`: the start of the mesh, which names the object). Token types let the
 trainer mask and split the loss: a target counts toward the pose loss when its type is POSE or SEP,
 toward the mesh loss when MESH or EOS; BOS is never a target and PAD never counts.
 """
@@ -31,12 +32,13 @@ POSE_SEGMENT = (TokenType.POSE, TokenType.SEP)  # targets that make up the pose 
 MESH_SEGMENT = (TokenType.MESH, TokenType.EOS)  # targets that make up the mesh loss
 
 
-def build_object_sequence(tok: MeshTokenizer, corners: np.ndarray,
-                          mesh_tokens: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def build_object_sequence(tok: MeshTokenizer, corners: np.ndarray, mesh_tokens: np.ndarray | None = None,
+                          max_mesh_tokens: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(tokens (T,) int64, types (T,) int8) for one object.
 
     `corners` (8, 3) are the box corners in the normalized scene frame; without `mesh_tokens` the
-    result is the stage-1 prefix `<bos> pose <sep>`.
+    result is the stage-1 prefix `<bos> pose <sep>`. With `max_mesh_tokens` = k the sequence stops
+    after the first k tokens of `mesh <eos>`: the `<eos>` is there only when the whole mesh fits.
     """
     pose = tok.encode_pose(corners)
     parts = [np.array([tok.bos_id]), pose, np.array([tok.sep_id])]
@@ -44,7 +46,13 @@ def build_object_sequence(tok: MeshTokenizer, corners: np.ndarray,
         parts += [np.asarray(mesh_tokens, dtype=np.int64), np.array([tok.eos_id])]
     tokens = np.concatenate(parts).astype(np.int64)
     mesh_len = -1 if mesh_tokens is None else len(mesh_tokens)
-    return tokens, _types_for(tok.pose_length, mesh_len)
+    types = _types_for(tok.pose_length, mesh_len)
+    if max_mesh_tokens is not None:
+        if max_mesh_tokens < 0:
+            raise ValueError(f"max_mesh_tokens must be >= 0, got {max_mesh_tokens}")
+        end = tok.pose_length + 2 + max_mesh_tokens
+        tokens, types = tokens[:end], types[:end]
+    return tokens, types
 
 
 def _types_for(pose_length: int, mesh_length: int) -> np.ndarray:

@@ -183,6 +183,21 @@ def test_stage1_and_stage2_sequences_carry_the_pose(processed_toy_world):
     assert len(sample["tokens"]) == s2.lengths()[0]
 
 
+def test_stage1_mesh_tokens_add_the_start_of_the_stage2_sequence(processed_toy_world):
+    k = 5
+    cfg1 = _cfg(processed_toy_world, stage=1)
+    cfg1.train.stage1_mesh_tokens = k
+    s1, s2 = ObjectDataset(cfg1, "val"), ObjectDataset(_cfg(processed_toy_world, stage=2), "val")
+    p = s1.tok.pose_length
+    assert s1.items == s2.items
+    for i in range(len(s1)):
+        a, b = s1[i], s2[i]
+        np.testing.assert_array_equal(a["tokens"], b["tokens"][: p + 2 + k])  # same augmentation, same pose
+        np.testing.assert_array_equal(a["types"][p + 2:], [TokenType.MESH] * k)
+        assert a["num_faces"] == 0 and len(a["tokens"]) == s1.lengths()[i]
+        assert parse_object_sequence(s1.tok, a["tokens"], stage1=True).complete
+
+
 def test_too_few_points_are_skipped_and_counted(processed_toy_world):
     ds = ObjectDataset(_cfg(processed_toy_world, min_object_points=10**7), "train")
     total = sum(len(x) for x in PackedReader(processed_toy_world).object_table("train")["inst_ids"])

@@ -154,3 +154,19 @@ def test_tiny_meshes_build_valid_sequences(n_faces):
     tokens, _ = build_object_sequence(TOK, box_corners([0, 0, 0], [1, 1, 1], 0), mesh)
     # an empty mesh gives "<bos> pose <sep> <eos>", which the grammar rejects (BOM must come first)
     assert GRAMMAR.accepts(tokens) == (n_faces == 1)
+
+
+def test_max_mesh_tokens_keeps_the_start_of_mesh_eos():
+    corners = box_corners(np.zeros(3), np.full(3, 0.5), 0.0)
+    mesh = TOK.encode(*_mesh(0, 0))[:3]  # three mesh tokens a, b, c
+    full, full_types = build_object_sequence(TOK, corners, mesh)
+    p = TOK.pose_length
+    for k, (n_mesh, eos) in {0: (0, False), 2: (2, False), 3: (3, False), 4: (3, True), 9: (3, True)}.items():
+        tokens, types = build_object_sequence(TOK, corners, mesh, max_mesh_tokens=k)
+        assert len(tokens) == p + 2 + n_mesh + eos
+        np.testing.assert_array_equal(tokens, full[: len(tokens)])
+        assert list(types[p + 2:]) == [TokenType.MESH] * n_mesh + [TokenType.EOS] * eos
+        np.testing.assert_array_equal(types, token_types(TOK, tokens))  # the parser's types agree
+        assert parse_object_sequence(TOK, tokens, stage1=True).complete
+    with pytest.raises(ValueError, match="max_mesh_tokens"):
+        build_object_sequence(TOK, corners, mesh, max_mesh_tokens=-1)
