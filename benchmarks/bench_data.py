@@ -99,7 +99,7 @@ def main() -> int:
             ds = ObjectDataset(cfg, "train", train=train)
             model_ids = ds.reader.object_table("train")["model_ids"]
             for row, k in ds.items:  # warm the per-model token cache (tokenization is once per model)
-                ds._mesh_tokens(model_ids[row][k])
+                ds.mesh_tokens(model_ids[row][k])
             for cold in (True, False):
                 ts, cs = _time_samples(ds, args.repeats, cold)
                 name = f"sample 8192+16384, {'augment' if train else 'no augment'}, {'cold' if cold else 'warm'}"

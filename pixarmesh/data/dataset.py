@@ -39,7 +39,7 @@ from pixarmesh.data.front3d import DataError, ImageRecord, PackedReader, read_pl
 from pixarmesh.data.sampling import depth_normals, draw, erode3x3, normal_scales, smooth_depth
 from pixarmesh.geometry.boxes import aabb_corners, rotation_y, transform_points
 from pixarmesh.geometry.camera import gravity_from_camera, pixel_rays, uv_for_grid_sample
-from pixarmesh.tokenizers import tokenizer_from_config
+from pixarmesh.tokenizers import available_tokenizers, build_tokenizer, tokenizer_from_config
 from pixarmesh.tokenizers.sequence import TokenType, build_object_sequence
 
 __all__ = ["ObjectDataset", "ProcessedMesh", "load_processed", "match_pred_masks"]
@@ -135,9 +135,13 @@ class ObjectDataset:
         self.seed = cfg.train.seed if seed is None else seed
         self.epoch = 0
         self.tok = tokenizer or tokenizer_from_config(cfg.tokenizer)
+        # preprocessing records token counts under each tokenizer's default settings (`preprocess.tokens`)
+        self._recorded_counts_apply = (self.tok.name in available_tokenizers()
+                                       and self.tok.settings() == build_tokenizer(self.tok.name).settings())
         self.reader = reader or PackedReader(self.data.root)
         self.processed_dir = self.reader.root / self.data.processed_dir
         self._meshes: dict[str, ProcessedMesh | None] = {}
+        self._mesh_errors: dict[str, str] = {}  # why a model's processed mesh could not be read
         self._tokens: dict[str, np.ndarray] = {}
         self._images: OrderedDict = OrderedDict()
         self._ray_cache: dict = {}
@@ -151,16 +155,17 @@ class ObjectDataset:
         if model_id not in self._meshes:
             try:
                 self._meshes[model_id] = load_processed(self.processed_dir, model_id)
-            except DataError:
+            except DataError as e:
                 self._meshes[model_id] = None
+                self._mesh_errors[model_id] = str(e)
         return self._meshes[model_id]
 
     def _sequence_length(self, model_id: str) -> int:
         if self.stage == 1 and not self.stage1_mesh_tokens:
             return self.tok.pose_length + 2
-        n = self._mesh(model_id).record.get("tokens", {}).get(self.tok.name)
+        n = self._mesh(model_id).record.get("tokens", {}).get(self.tok.name) if self._recorded_counts_apply else None
         if n is None:
-            n = len(self._mesh_tokens(model_id))
+            n = len(self.mesh_tokens(model_id))
         if self.stage == 1:  # the first stage1_mesh_tokens of `mesh <eos>`
             return self.tok.pose_length + 2 + min(self.stage1_mesh_tokens, int(n) + 1)
         return self.tok.pose_length + 3 + int(n)
@@ -318,9 +323,13 @@ class ObjectDataset:
         return state
 
     # --- per object -------------------------------------------------------------------------------
-    def _mesh_tokens(self, model_id: str) -> np.ndarray:
+    def mesh_tokens(self, model_id: str) -> np.ndarray:
+        """(M,) int64 tokens of a model's processed canonical mesh (encoded once, then cached); DataError without one."""
         if model_id not in self._tokens:
             mesh = self._mesh(model_id)
+            if mesh is None:
+                raise DataError(f"{self.processed_dir}: no readable processed mesh for model {model_id!r}: "
+                                f"{self._mesh_errors[model_id]}")
             self._tokens[model_id] = self.tok.encode(mesh.vertices, mesh.faces)
         return self._tokens[model_id]
 
@@ -338,11 +347,11 @@ class ObjectDataset:
         corners = self.corners(state, k)
         if self.stage == 1:
             head = self.stage1_mesh_tokens
-            mesh = self._mesh_tokens(ob.model_id) if head else None
+            mesh = self.mesh_tokens(ob.model_id) if head else None
             tokens, types = build_object_sequence(self.tok, corners, mesh, max_mesh_tokens=head if head else None)
             num_faces = 0
         else:
-            tokens, types = build_object_sequence(self.tok, corners, self._mesh_tokens(ob.model_id))
+            tokens, types = build_object_sequence(self.tok, corners, self.mesh_tokens(ob.model_id))
             num_faces = len(self._mesh(ob.model_id).faces)
         return {"inst_id": ob.inst_id, "class_id": rec.object_class(ob.inst_id), "model_id": ob.model_id,
                 "corners": corners.astype(np.float32), "tokens": tokens, "types": types, "num_faces": num_faces}

@@ -94,5 +94,9 @@ class MeshTokenizer(ABC):
         """The automaton of the object sequence `<bos> pose <sep> mesh <eos>` (built once)."""
         return self._grammar
 
+    @abstractmethod
+    def settings(self) -> dict:
+        """The options that decide the tokens: `build_tokenizer(name, **settings())` rebuilds this tokenizer."""
+
     def __repr__(self) -> str:
         return f"{type(self).__name__}(resolution={self.resolution}, vocab_size={self.vocab_size})"

@@ -77,7 +77,12 @@ class BPTTokenizer(MeshTokenizer):
         self.vocab_size = self.eos_id + 4
         self.pose_length = 16
 
+    def settings(self) -> dict:
+        return {"resolution": self.resolution, "blocks_per_axis": self.blocks_per_axis,
+                "reference_compat": self.reference_compat}
+
     # --- ids <-> grid coordinates -------------------------------------------------------------------
+
     def _split(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(block ids, offset ids) of grid points q (..., 3)."""
         b, o = q // self.offsets_per_axis, q % self.offsets_per_axis

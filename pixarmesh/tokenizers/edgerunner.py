@@ -74,6 +74,9 @@ class EdgeRunnerTokenizer(MeshTokenizer):
         self.sep_id = self.coord_offset + resolution
         self.vocab_size = self.sep_id + 1
 
+    def settings(self) -> dict:
+        return {"resolution": self.resolution}
+
     # --- mesh -------------------------------------------------------------------------------------
     def encode(self, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
         return self.encode_with_stats(vertices, faces)[0]

@@ -10,7 +10,7 @@ import pytest
 from pixarmesh.data.augment import fit_scene_transform, jitter_depth
 from pixarmesh.data.collate import collate_objects
 from pixarmesh.data.dataset import ObjectDataset
-from pixarmesh.data.front3d import PackedReader
+from pixarmesh.data.front3d import DataError, PackedReader
 from pixarmesh.data.schema import DEPTH_STEP
 from pixarmesh.geometry.boxes import transform_points
 from pixarmesh.geometry.camera import padded_size
@@ -196,6 +196,32 @@ def test_stage1_mesh_tokens_add_the_start_of_the_stage2_sequence(processed_toy_w
         np.testing.assert_array_equal(a["types"][p + 2:], [TokenType.MESH] * k)
         assert a["num_faces"] == 0 and len(a["tokens"]) == s1.lengths()[i]
         assert parse_object_sequence(s1.tok, a["tokens"], stage1=True).complete
+    cfg1.train.stage1_mesh_tokens = 10**6  # longer than every mesh: the whole stage-2 sequence, <eos> included
+    whole = ObjectDataset(cfg1, "val")
+    for i in range(len(whole)):
+        np.testing.assert_array_equal(whole[i]["tokens"], s2[i]["tokens"])
+        assert whole[i]["types"][-1] == TokenType.EOS and whole.lengths()[i] == s2.lengths()[i]
+
+
+def test_mesh_tokens_of_a_model_without_a_processed_mesh_name_the_folder(processed_toy_world):
+    ds = ObjectDataset(_cfg(processed_toy_world, stage=2), "val")
+    s = ds[0]
+    np.testing.assert_array_equal(ds.mesh_tokens(s["model_id"]), s["tokens"][ds.tok.pose_length + 2:-1])
+    with pytest.raises(DataError, match=r"processed.*no readable processed mesh for model 'no-such-model'"):
+        ds.mesh_tokens("no-such-model")
+
+
+def test_lengths_are_the_real_lengths_at_any_tokenizer_resolution(processed_toy_world):
+    """Preprocessing counts tokens at the default resolution (512); a resolution-64 run must not trust them."""
+    cfg = _cfg(processed_toy_world, stage=2)
+    cfg.tokenizer.resolution = 64
+    cfg.model.max_seq_len = 10**6
+    ds = ObjectDataset(cfg, "train")
+    models = sorted({ds[i]["model_id"] for i in range(len(ds))})
+    recorded = [ds._mesh(m).record["tokens"]["edgerunner"] for m in models]
+    real = [len(ds.mesh_tokens(m)) for m in models]
+    assert recorded != real  # the world has meshes whose count depends on the resolution
+    np.testing.assert_array_equal(ds.lengths(), [len(ds[i]["tokens"]) for i in range(len(ds))])
 
 
 def test_too_few_points_are_skipped_and_counted(processed_toy_world):

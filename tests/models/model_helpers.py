@@ -28,6 +28,9 @@ class SoupTokenizer(MeshTokenizer):
         self.resolution = resolution
         self.vocab_size = COORD0 + resolution
 
+    def settings(self):
+        return {"resolution": self.resolution}
+
     def encode(self, vertices, faces):
         q = quantize(np.asarray(vertices, dtype=np.float64), self.resolution)
         return (q[np.asarray(faces)].reshape(-1) + COORD0).astype(np.int64)
