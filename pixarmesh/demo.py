@@ -4,7 +4,8 @@ It runs the same `pixarmesh` subcommands a user would, printing each one:
 
 1. `make-toy-data`: a toy world in the packed 3D-FRONT schema (data/toy);
 2. `preprocess`: artist-compatible canonical meshes (data/toy/processed);
-3. `train` stage 1 (pose prefix only), then stage 2 (full sequence) from the stage-1 weights;
+3. `train` stage 1 (the pose prefix and the first 48 mesh tokens), then stage 2 (full sequence) from
+   the stage-1 weights;
 4. `infer` on the test split with GT inputs and with predicted-like inputs (depth with a scale/shift
    error, imperfect masks), its decoded boxes grown to hold each object's observed points
    (`--grow-boxes`, see `DEMO_INFER`), and `baseline` (class-mean boxes and meshes) on the same inputs;

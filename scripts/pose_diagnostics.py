@@ -39,6 +39,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
 
     cfg, model, tok = load_inference_model(args.checkpoint, args.data)
+    cfg.train.stage1_mesh_tokens = 0  # the pose prefix is all this reads
     ds = ObjectDataset(cfg, args.split, train=False, stage=1, tokenizer=tok)
     ds.set_epoch(0)
     device = next(model.parameters()).device

@@ -6,7 +6,10 @@ teacher-forced pass per batch gives the grammar-constrained arg-max after every 
 the token greedy decoding would choose there (`pixarmesh.eval.sequence_diagnostics`). Printed:
 - pose and mesh accuracy, and the mesh accuracy by token position;
 - with the pose and the first k mesh tokens forced, how many tokens greedy decoding then reproduces
-  before leaving the GT, and how many sequences it reproduces to the end.
+  before leaving the GT, and how many sequences it reproduces to the end;
+- left to itself (greedy, nothing forced), which catalogue model each object's generated mesh starts
+  as (`--identity K`: its first K mesh tokens against those of every model of the train split and of
+  this one): the right model, another of its class, one of another class, or none.
 
 Run it on the train split to see whether the model has learned its training meshes at all, and on
 the test split to see whether it knows which mesh an object is:
@@ -21,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -29,8 +33,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from pixarmesh.data.collate import collate_objects  # noqa: E402
 from pixarmesh.data.dataset import ObjectDataset  # noqa: E402
-from pixarmesh.eval.sequence_diagnostics import greedy_hits, summarize  # noqa: E402
+from pixarmesh.data.front3d import DataError  # noqa: E402
+from pixarmesh.data.schema import is_object_class  # noqa: E402
+from pixarmesh.eval.sequence_diagnostics import IDENTITIES, greedy_hits, mesh_identity, summarize  # noqa: E402
 from pixarmesh.infer.loading import load_inference_model, write_run_report  # noqa: E402
+from pixarmesh.models.generate import SamplingConfig, generate_objects  # noqa: E402
+from pixarmesh.tokenizers.sequence import parse_object_sequence  # noqa: E402
 
 
 def _at_least(low: int):
@@ -40,6 +48,34 @@ def _at_least(low: int):
             raise argparse.ArgumentTypeError(f"must be >= {low}, got {value}")
         return value
     return parse
+
+
+def catalogue(ds: ObjectDataset, splits: list[str]) -> tuple[dict, dict]:
+    """({model id: mesh tokens}, {model id: class}) of the visible object models of `splits` that tokenize.
+
+    A model's class is that of its first visible instance; unreadable images and meshes are passed over
+    (the scored objects' own models are added from their samples if they are missing here).
+    """
+    tokens, class_of = {}, {}
+    for split in dict.fromkeys(splits):
+        table = ds.reader.object_table(split)
+        for row in range(len(table["uid"])):
+            if all(m in tokens for m in table["model_ids"][row]):
+                continue  # nothing new in this image: do not decode it
+            try:
+                rec = ds.reader.record(split, row)
+            except DataError:
+                continue
+            for ob in rec.objects:
+                cls = rec.object_class(ob.inst_id)
+                if ob.model_id in tokens or not is_object_class(cls):
+                    continue
+                try:
+                    tokens[ob.model_id] = ds.mesh_tokens(ob.model_id)
+                except ValueError:  # no processed mesh (DataError) or a mesh the tokenizer rejects
+                    continue
+                class_of[ob.model_id] = cls
+    return tokens, class_of
 
 
 def main(argv=None) -> int:
@@ -53,6 +89,8 @@ def main(argv=None) -> int:
                    help="mesh tokens forced after the pose before greedy decoding is compared")
     p.add_argument("--face-counts", choices=("unknown", "gt"), default="unknown",
                    help="condition on face count 0 = unknown (as `infer` does) or on the GT counts (`infer --gt-face-counts`)")
+    p.add_argument("--identity", type=_at_least(0), default=8,
+                   help="mesh tokens of free greedy generation matched against the catalogue's meshes (0: skip)")
     p.add_argument("--out", default=None, help="JSON path (default: RUN/sequence_diagnostics_SPLIT.json)")
     args = p.parse_args(argv)
 
@@ -67,6 +105,15 @@ def main(argv=None) -> int:
     grammar = tok.grammar()
     width = 0
     hits, valid = [], []
+    identities = []
+    if args.identity:
+        room = cfg.model.max_seq_len - tok.pose_length - 1
+        if args.identity > room:
+            print(f"error: --identity {args.identity} does not fit model.max_seq_len {cfg.model.max_seq_len} "
+                  f"after the pose (at most {room})", file=sys.stderr)
+            return 2
+        models, class_of = catalogue(ds, [cfg.data.train_split, args.split])
+        sampling = SamplingConfig(max_new_tokens=tok.pose_length + 1 + args.identity)  # pose, <sep>, K mesh tokens
     for start in range(0, n, args.batch):
         samples = [ds[i] for i in range(start, min(start + args.batch, n))]
         batch = {k: (v.to(device) if hasattr(v, "to") else v) for k, v in collate_objects(samples, tok.pad_id).items()}
@@ -80,6 +127,14 @@ def main(argv=None) -> int:
         hits.append(h.cpu().numpy())
         valid.append(v.cpu().numpy())
         width = max(width, h.shape[1])
+        if args.identity:
+            gens = generate_objects(model, batch, tok, sampling,
+                                    num_faces=batch["num_faces"] if args.face_counts == "gt" else None)
+            for s in samples:  # a scored object's own model is always in the catalogue
+                if s["model_id"] not in models:
+                    models[s["model_id"]], class_of[s["model_id"]] = ds.mesh_tokens(s["model_id"]), s["class_id"]
+            identities += [mesh_identity(parse_object_sequence(tok, g.tokens).mesh_tokens, s["model_id"], models,
+                                         class_of, args.identity) for g, s in zip(gens, samples, strict=True)]
 
     def stack(parts):  # rows of different lengths, padded with False
         return np.concatenate([np.pad(x, ((0, 0), (0, width - x.shape[1]))) for x in parts])
@@ -88,6 +143,11 @@ def main(argv=None) -> int:
     result = {"checkpoint": str(args.checkpoint), "split": args.split,
               "face_counts": args.face_counts,
               **summarize(stack(hits), stack(valid), mesh_start, prefixes=args.prefixes)}
+    if args.identity:
+        starts = Counter(tuple(t[: args.identity].tolist()) for t in models.values())
+        result["identity"] = {"tokens": args.identity, "catalogue_models": len(models),
+                              "models_sharing_their_start": sum(c for c in starts.values() if c > 1),
+                              **{name: identities.count(name) for name in IDENTITIES}}
 
     def pct(x):
         return "  —  " if x is None else f"{100 * x:5.1f}"
@@ -102,6 +162,11 @@ def main(argv=None) -> int:
         if r["objects"]:
             print(f"    k = {k:3d}: mean {r['mean']:7.1f}, median {r['median']:6.0f}, "
                   f"reproduced to the end {pct(r['exact'])} % of {r['objects']}")
+    if args.identity:
+        r = result["identity"]
+        print(f"  free greedy generation, first {args.identity} mesh tokens against {r['catalogue_models']} catalogue "
+              "models: " + ", ".join(f"{name} {r[name]}" for name in IDENTITIES) + f" (of {result['objects']}; "
+              f"{r['models_sharing_their_start']} models share their start with another)")
     print(f"wrote {write_run_report(args.checkpoint, f'sequence_diagnostics_{args.split}', result, args.out)}")
     return 0
 

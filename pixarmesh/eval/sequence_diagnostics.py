@@ -12,7 +12,13 @@ the rest of the sequence exactly.
 `summarize(hits, valid, mesh_start, ...)`: pose and mesh accuracy, accuracy by mesh position, and
 the agreeing runs after forcing the pose and the first k mesh tokens. A model that has learned its
 training meshes reproduces them once their first tokens are forced; one that has not leaves them
-within a few tokens, whatever the conditioning. `scripts/sequence_diagnostics.py` runs it over a split.
+within a few tokens, whatever the conditioning.
+
+`mesh_identity(generated, truth, catalogue, class_of, k)`: which catalogue model a freely generated
+mesh starts as (its first k mesh tokens), against the object's own model: the right model, another
+model of its class, a model of another class, or no catalogue model. Once a model has learned its
+meshes, the start decides the rest, so this says whether the model knows which mesh an object is.
+`scripts/sequence_diagnostics.py` runs all of it over a split.
 """
 
 from __future__ import annotations
@@ -20,10 +26,12 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-__all__ = ["greedy_hits", "agreeing_run", "summarize", "MESH_WINDOWS"]
+__all__ = ["greedy_hits", "agreeing_run", "summarize", "mesh_identity", "MESH_WINDOWS", "IDENTITIES"]
 
 # Mesh-token position windows [start, end) reported by `summarize` (None: to the end)
 MESH_WINDOWS = ((0, 8), (8, 32), (32, 128), (128, 512), (512, None))
+# What a generated mesh starts as, relative to the object's own model (`mesh_identity`)
+IDENTITIES = ("right model", "other model of its class", "model of another class", "no catalogue model")
 
 
 @torch.no_grad()
@@ -113,3 +121,25 @@ def summarize(hits: np.ndarray, valid: np.ndarray, mesh_start: int, prefixes=(0,
                          "exact": float(exact[left].mean()) if left.any() else None}
     return {"objects": int(len(hits)), "pose_accuracy": acc(hits[:, pose], valid[:, pose]),
             "mesh_accuracy": acc(mh, mv), "mesh_accuracy_by_position": by_pos, "after_prefix": after}
+
+
+def mesh_identity(generated: np.ndarray, truth: str, catalogue: dict[str, np.ndarray], class_of: dict[str, int],
+                  k: int) -> str:
+    """One of `IDENTITIES`: what the generated mesh tokens (M,) start as, for an object of model `truth`.
+
+    A catalogue model (tokens (M_i,) per model id, classes in `class_of`) matches when its first k
+    tokens equal the generated ones (a mesh shorter than k must be matched whole). Models sharing
+    their first k tokens all match; "right model" wins if `truth` is among them, then its class.
+    """
+    if k < 1:
+        raise ValueError(f"k must be >= 1, got {k}")
+    if truth not in class_of:
+        raise ValueError(f"model {truth!r} is not in the catalogue's classes")
+    start = np.asarray(generated, np.int64)[:k]
+    matches = [m for m, t in catalogue.items()
+               if len(start) == min(k, len(t)) and np.array_equal(np.asarray(t, np.int64)[:k], start)]
+    if truth in matches:
+        return IDENTITIES[0]
+    if any(class_of[m] == class_of[truth] for m in matches):
+        return IDENTITIES[1]
+    return IDENTITIES[2] if matches else IDENTITIES[3]

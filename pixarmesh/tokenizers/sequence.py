@@ -48,8 +48,8 @@ def build_object_sequence(tok: MeshTokenizer, corners: np.ndarray, mesh_tokens: 
     mesh_len = -1 if mesh_tokens is None else len(mesh_tokens)
     types = _types_for(tok.pose_length, mesh_len)
     if max_mesh_tokens is not None:
-        if max_mesh_tokens < 0:
-            raise ValueError(f"max_mesh_tokens must be >= 0, got {max_mesh_tokens}")
+        if mesh_tokens is None or max_mesh_tokens < 0:
+            raise ValueError(f"max_mesh_tokens must be >= 0 and come with mesh_tokens, got {max_mesh_tokens}")
         end = tok.pose_length + 2 + max_mesh_tokens
         tokens, types = tokens[:end], types[:end]
     return tokens, types

@@ -13,8 +13,8 @@ choices inside the model (face-count dropout) do not depend on the world size, a
 step needs no RNG state: 1 process and 2 processes, and an interrupted and an uninterrupted run,
 compute the same thing.
 
-Stages are config, not code paths: the data layer builds `<bos> pose <sep>` targets for stage 1 and
-full sequences for stage 2; stage 2 starts from `train.init_from` (strictly loaded). A run directory
+Stages are config, not code paths: the data layer builds `<bos> pose <sep>` targets for stage 1 (plus
+the first `train.stage1_mesh_tokens` mesh tokens) and full sequences for stage 2; stage 2 starts from `train.init_from` (strictly loaded). A run directory
 that already has checkpoints resumes from the newest readable one instead.
 """
 

@@ -6,7 +6,13 @@ import numpy as np
 import pytest
 import torch
 
-from pixarmesh.eval.sequence_diagnostics import agreeing_run, greedy_hits, summarize
+from pixarmesh.eval.sequence_diagnostics import (
+    IDENTITIES,
+    agreeing_run,
+    greedy_hits,
+    mesh_identity,
+    summarize,
+)
 from pixarmesh.models.generate import SamplingConfig, generate_tokens
 from pixarmesh.models.pixarmesh import build_model
 from tests.models.model_helpers import SoupTokenizer, synthetic_batch, tiny_config
@@ -101,3 +107,24 @@ def test_a_sequence_the_grammar_rejects_is_named():
     batch["tokens"][1, 5] = tok.eos_id  # <eos> inside the pose
     with pytest.raises(ValueError, match=r"rejects: row 1 at token 5 \(id 2\)$"):
         greedy_hits(model, batch, tok.grammar(), tok.pad_id, batch["num_faces"])
+
+
+def test_mesh_identity_by_hand():
+    catalogue = {"a1": np.array([1, 2, 3, 4]), "a2": np.array([1, 2, 5, 6]), "b1": np.array([7, 8, 9, 9]),
+                 "b2": np.array([1, 2, 3, 8]), "c1": np.array([4, 4])}
+    class_of = {"a1": 0, "a2": 0, "b1": 1, "b2": 1, "c1": 2}
+    right, same, other, none = IDENTITIES
+    assert mesh_identity(np.array([1, 2, 3, 4, 0]), "a1", catalogue, class_of, 3) == right
+    assert mesh_identity(np.array([1, 2, 5]), "a1", catalogue, class_of, 3) == same
+    assert mesh_identity(np.array([7, 8, 9]), "a1", catalogue, class_of, 3) == other
+    assert mesh_identity(np.array([1, 9, 9]), "a1", catalogue, class_of, 3) == none
+    assert mesh_identity(np.array([1, 2]), "a1", catalogue, class_of, 3) == none  # stopped before k tokens
+    # a1 and b2 share their first 3 tokens: both match, the object's own model first, then its class
+    assert mesh_identity(np.array([1, 2, 3]), "b2", catalogue, class_of, 3) == right
+    assert mesh_identity(np.array([1, 2, 3]), "a2", catalogue, class_of, 3) == same
+    assert mesh_identity(np.array([1, 2, 3, 8]), "a1", catalogue, class_of, 4) == other  # k = 4 tells them apart
+    assert mesh_identity(np.array([4, 4]), "c1", catalogue, class_of, 3) == right  # a mesh shorter than k, whole
+    with pytest.raises(ValueError, match="k must be"):
+        mesh_identity(np.array([1]), "a1", catalogue, class_of, 0)
+    with pytest.raises(ValueError, match="not in the catalogue"):
+        mesh_identity(np.array([1]), "zz", catalogue, class_of, 3)

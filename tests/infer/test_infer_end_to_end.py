@@ -67,7 +67,7 @@ def test_overfit_model_reproduces_gt_meshes_and_boxes(overfit, tmp_path):
         assert o.status == "ok" and o.error is None and o.class_id == s["class_id"]
         # the canonical mesh: the same face set as the GT's (tokenized) processed mesh
         v, f = read_ply(out / uid / o.mesh)
-        want = gt.tok.decode(gt._mesh_tokens(s["model_id"]))
+        want = gt.tok.decode(gt.mesh_tokens(s["model_id"]))
         assert face_key_set(v, f) == face_key_set(*want)
         assert (o.faces, o.vertices, o.tokens) == (len(f), len(v), len(s["tokens"]))
         # the box: within half a quantization step of the GT corners, and the transform puts the mesh in it
@@ -209,4 +209,9 @@ def test_sequence_diagnostics_script_sees_a_memorized_split(overfit, tmp_path, c
     lengths = [len(gt[i]["tokens"]) for i in range(len(gt))]
     mesh_start = 2 + 24  # <bos>, the EdgeRunner pose, <sep>
     assert result["after_prefix"]["0"]["mean"] == pytest.approx(np.mean(lengths) - mesh_start)
-    assert "reproduced to the end 100.0 % of 3" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "reproduced to the end 100.0 % of 3" in printed
+    # left to itself it starts every object's own mesh; the catalogue is the split's models (train is test here)
+    models = {s["model_id"] for s in gt}
+    assert result["identity"]["right model"] == 3 and result["identity"]["catalogue_models"] == len(models)
+    assert "right model 3, other model of its class 0" in printed

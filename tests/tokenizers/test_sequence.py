@@ -170,3 +170,5 @@ def test_max_mesh_tokens_keeps_the_start_of_mesh_eos():
         assert parse_object_sequence(TOK, tokens, stage1=True).complete
     with pytest.raises(ValueError, match="max_mesh_tokens"):
         build_object_sequence(TOK, corners, mesh, max_mesh_tokens=-1)
+    with pytest.raises(ValueError, match="come with mesh_tokens"):
+        build_object_sequence(TOK, corners, max_mesh_tokens=2)
