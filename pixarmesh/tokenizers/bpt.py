@@ -82,7 +82,6 @@ class BPTTokenizer(MeshTokenizer):
                 "reference_compat": self.reference_compat}
 
     # --- ids <-> grid coordinates -------------------------------------------------------------------
-
     def _split(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(block ids, offset ids) of grid points q (..., 3)."""
         b, o = q // self.offsets_per_axis, q % self.offsets_per_axis

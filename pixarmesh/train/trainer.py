@@ -14,8 +14,9 @@ step needs no RNG state: 1 process and 2 processes, and an interrupted and an un
 compute the same thing.
 
 Stages are config, not code paths: the data layer builds `<bos> pose <sep>` targets for stage 1 (plus
-the first `train.stage1_mesh_tokens` mesh tokens) and full sequences for stage 2; stage 2 starts from `train.init_from` (strictly loaded). A run directory
-that already has checkpoints resumes from the newest readable one instead.
+the first `train.stage1_mesh_tokens` mesh tokens) and full sequences for stage 2; stage 2 starts from
+`train.init_from` (strictly loaded). A run directory that already has checkpoints resumes from the
+newest readable one instead.
 """
 
 from __future__ import annotations
