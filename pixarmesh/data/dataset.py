@@ -39,7 +39,7 @@ from pixarmesh.data.front3d import DataError, ImageRecord, PackedReader, read_pl
 from pixarmesh.data.sampling import depth_normals, draw, erode3x3, normal_scales, smooth_depth
 from pixarmesh.geometry.boxes import aabb_corners, rotation_y, transform_points
 from pixarmesh.geometry.camera import gravity_from_camera, pixel_rays, uv_for_grid_sample
-from pixarmesh.tokenizers import available_tokenizers, build_tokenizer, tokenizer_from_config
+from pixarmesh.tokenizers import has_default_settings, tokenizer_from_config
 from pixarmesh.tokenizers.sequence import TokenType, build_object_sequence
 
 __all__ = ["ObjectDataset", "ProcessedMesh", "load_processed", "match_pred_masks"]
@@ -136,8 +136,7 @@ class ObjectDataset:
         self.epoch = 0
         self.tok = tokenizer or tokenizer_from_config(cfg.tokenizer)
         # preprocessing records token counts under each tokenizer's default settings (`preprocess.tokens`)
-        self._recorded_counts_apply = (self.tok.name in available_tokenizers()
-                                       and self.tok.settings() == build_tokenizer(self.tok.name).settings())
+        self._recorded_counts_apply = has_default_settings(self.tok)
         self.reader = reader or PackedReader(self.data.root)
         self.processed_dir = self.reader.root / self.data.processed_dir
         self._meshes: dict[str, ProcessedMesh | None] = {}

@@ -7,10 +7,11 @@ themselves in `_REGISTRY` by module, imported on first use.
 from __future__ import annotations
 
 import importlib
+import inspect
 
 from pixarmesh.tokenizers.base import MeshTokenizer
 
-__all__ = ["build_tokenizer", "available_tokenizers", "tokenizer_from_config", "MeshTokenizer"]
+__all__ = ["build_tokenizer", "available_tokenizers", "tokenizer_from_config", "has_default_settings", "MeshTokenizer"]
 
 # name -> "module:Class"; the module is imported only when the tokenizer is built
 _REGISTRY = {
@@ -29,6 +30,14 @@ def build_tokenizer(name: str, **options) -> MeshTokenizer:
         raise ValueError(f"unknown tokenizer {name!r}; available: {', '.join(available_tokenizers())}")
     module, cls = _REGISTRY[name].split(":")
     return getattr(importlib.import_module(module), cls)(**options)
+
+
+def has_default_settings(tok: MeshTokenizer) -> bool:
+    """Whether `tok` is a registered tokenizer built with its defaults, as `build_tokenizer(name)` builds it."""
+    if _REGISTRY.get(tok.name) != f"{type(tok).__module__}:{type(tok).__name__}":
+        return False
+    params = inspect.signature(type(tok).__init__).parameters
+    return all(params[k].default == v for k, v in tok.settings().items())
 
 
 def tokenizer_from_config(cfg) -> MeshTokenizer:

@@ -40,19 +40,20 @@ def build_object_sequence(tok: MeshTokenizer, corners: np.ndarray, mesh_tokens: 
     result is the stage-1 prefix `<bos> pose <sep>`. With `max_mesh_tokens` = k the sequence stops
     after the first k tokens of `mesh <eos>`: the `<eos>` is there only when the whole mesh fits.
     """
+    if max_mesh_tokens is not None and (mesh_tokens is None or max_mesh_tokens < 0):
+        raise ValueError(f"max_mesh_tokens must be >= 0 and come with mesh_tokens, got {max_mesh_tokens}")
     pose = tok.encode_pose(corners)
     parts = [np.array([tok.bos_id]), pose, np.array([tok.sep_id])]
+    mesh_len = -1
     if mesh_tokens is not None:
-        parts += [np.asarray(mesh_tokens, dtype=np.int64), np.array([tok.eos_id])]
+        mesh = np.asarray(mesh_tokens, dtype=np.int64)
+        cut = max_mesh_tokens is not None and max_mesh_tokens <= len(mesh)  # no room for <eos>
+        mesh = mesh[:max_mesh_tokens] if cut else mesh  # slice first: a long mesh is not copied whole
+        parts += [mesh] if cut else [mesh, np.array([tok.eos_id])]
+        mesh_len = len(mesh)
     tokens = np.concatenate(parts).astype(np.int64)
-    mesh_len = -1 if mesh_tokens is None else len(mesh_tokens)
     types = _types_for(tok.pose_length, mesh_len)
-    if max_mesh_tokens is not None:
-        if mesh_tokens is None or max_mesh_tokens < 0:
-            raise ValueError(f"max_mesh_tokens must be >= 0 and come with mesh_tokens, got {max_mesh_tokens}")
-        end = tok.pose_length + 2 + max_mesh_tokens
-        tokens, types = tokens[:end], types[:end]
-    return tokens, types
+    return tokens, types[: len(tokens)]  # a cut mesh has no <eos> type
 
 
 def _types_for(pose_length: int, mesh_length: int) -> np.ndarray:
