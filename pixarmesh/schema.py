@@ -115,6 +115,9 @@ class TrainConfig:
     betas: tuple[float, float] = param((0.9, 0.95), "AdamW betas")
     grad_clip: float = param(1.0, "clip the global gradient norm to this value")
     pose_loss_weight: float = param(1.0, "weight of each pose target against a mesh target in the loss (1: plain token mean, the paper)")
+    mesh_head_tokens: int = param(0, "the first N mesh targets of each sequence, whose start names the object, "
+                                     "are counted mesh_head_weight times (0: none)")
+    mesh_head_weight: float = param(1.0, "weight of each of those mesh_head_tokens targets in the loss (1: plain token mean, the paper)")
     precision: Literal["auto", "bf16", "fp32"] = param("auto", "auto: bf16 autocast on GPU, fp32 on CPU")
     seed: int = param(0, "seed for weights, data order and augmentation")
     log_every: int = param(10, "steps between logged scalars")
@@ -135,6 +138,11 @@ class TrainConfig:
             raise ValueError(f"pose_loss_weight must be >= 0, got {self.pose_loss_weight}")
         if self.stage1_mesh_tokens < 0:
             raise ValueError(f"stage1_mesh_tokens must be >= 0, got {self.stage1_mesh_tokens}")
+        if self.mesh_head_tokens < 0 or self.mesh_head_weight < 0:
+            raise ValueError(f"mesh_head_tokens and mesh_head_weight must be >= 0, got "
+                             f"{self.mesh_head_tokens} and {self.mesh_head_weight}")
+        if self.mesh_head_weight != 1.0 and self.mesh_head_tokens == 0:
+            raise ValueError(f"mesh_head_weight {self.mesh_head_weight} has no effect: mesh_head_tokens is 0")
 
 
 @dataclass

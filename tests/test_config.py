@@ -122,6 +122,13 @@ def test_validation_errors(tmp_path):
     c = write(tmp_path / "m.yaml", "train:\n  stage1_mesh_tokens: -1\n")
     with pytest.raises(ConfigError, match="stage1_mesh_tokens must be >= 0"):
         load_config(c)
+    c = write(tmp_path / "h.yaml", "train:\n  mesh_head_weight: 20\n")
+    with pytest.raises(ConfigError, match="mesh_head_weight 20.0 has no effect: mesh_head_tokens is 0"):
+        load_config(c)
+    c = write(tmp_path / "n.yaml", "train:\n  mesh_head_tokens: 8\n  mesh_head_weight: -1\n")
+    with pytest.raises(ConfigError, match="mesh_head_tokens and mesh_head_weight must be >= 0"):
+        load_config(c)
+    assert load_config(write(tmp_path / "ok.yaml", "train:\n  mesh_head_tokens: 8\n  mesh_head_weight: 20\n")).train.mesh_head_weight == 20
 
 
 def test_base_errors(tmp_path):

@@ -16,8 +16,9 @@ learns that case (the collate function sends 0 already in stage 1).
 
 ``forward(tokens, cond, targets=None)`` returns ``(logits, loss)``: logits (B, T, V) for the token
 positions only; loss is a dict with the mean cross-entropy over all counted targets (``loss``) and
-per segment (``pose_loss``, ``mesh_loss``, with their target counts), computed from the target
-``types`` (pose = POSE or SEP targets, mesh = MESH or EOS targets, PAD/BOS never count).
+per segment (``pose_loss``, ``mesh_loss``, with their target counts, and on request ``head_loss``
+over the first mesh targets of each row), computed from the target ``types`` (pose = POSE or SEP
+targets, mesh = MESH or EOS targets, PAD/BOS never count).
 
 Incremental decoding: ``prefill(tokens, cond)`` runs the prefix and first tokens and returns a
 ``KVCache``; ``step(token, cache)`` appends one token per row. ``KVCache.keep(rows)`` drops finished
@@ -205,13 +206,16 @@ class Block(nn.Module):
 # --------------------------------------------------------------------------------------------------
 
 
-def segment_losses(logits: torch.Tensor, targets: torch.Tensor, types: torch.Tensor) -> dict:
+def segment_losses(logits: torch.Tensor, targets: torch.Tensor, types: torch.Tensor, mesh_head: int = 0) -> dict:
     """Cross-entropy of `logits` (B, T, V) against `targets` (B, T), split by target `types` (B, T).
 
     Returns ``loss`` (mean over pose + mesh targets), ``pose_loss``, ``mesh_loss`` (0 when a segment
-    has no targets) and the counts ``pose_tokens``, ``mesh_tokens``.
+    has no targets) and the counts ``pose_tokens``, ``mesh_tokens``. With `mesh_head` > 0 also
+    ``head_loss`` and ``head_tokens``: the same over the first `mesh_head` mesh targets of each row
+    (the start of the mesh, which names the object; see ``train.mesh_head_weight``).
     """
     nll = F.cross_entropy(logits.float().flatten(0, 1), targets.flatten(), reduction="none")  # (B*T,)
+    shape = types.shape
     types = types.flatten()
     pose = torch.zeros_like(types, dtype=torch.bool)
     mesh = torch.zeros_like(types, dtype=torch.bool)
@@ -228,6 +232,11 @@ def segment_losses(logits: torch.Tensor, targets: torch.Tensor, types: torch.Ten
         "pose_tokens": n_pose,
         "mesh_tokens": n_mesh,
     }
+    if mesh_head > 0:
+        rank = mesh.view(shape).long().cumsum(1).flatten()  # (B*T,) 1-based rank among its row's mesh targets
+        head = mesh & (rank <= mesh_head)
+        out["head_loss"] = (nll * head).sum() / head.sum().clamp(min=1)
+        out["head_tokens"] = head.sum()
     return out
 
 
@@ -323,12 +332,12 @@ class Decoder(nn.Module):
 
     # --- training / scoring ----------------------------------------------------------------------
     def forward(self, tokens: torch.Tensor, cond: torch.Tensor, targets: torch.Tensor | None = None,
-                types: torch.Tensor | None = None, num_faces: torch.Tensor | None = None):
+                types: torch.Tensor | None = None, num_faces: torch.Tensor | None = None, mesh_head: int = 0):
         """`tokens` (B, T) int64, `cond` (B, L, cond_dim) -> (logits (B, T, V), loss dict or None).
 
         With `targets` (B, T) and their `types` (B, T) the loss dict is computed (see
-        `segment_losses`); for next-token training pass ``targets = tokens[:, 1:]``-style shifted
-        tensors (``PixARMesh.forward`` does this).
+        `segment_losses`, which also takes `mesh_head`); for next-token training pass
+        ``targets = tokens[:, 1:]``-style shifted tensors (``PixARMesh.forward`` does this).
         """
         x, ctx = self._embed(tokens, cond, num_faces, 0, with_prefix=True)
         h = self._run(x, ctx)[:, self.spec.prefix_len:]  # (B, T, C) token positions only
@@ -337,7 +346,7 @@ class Decoder(nn.Module):
             return logits, None
         if types is None:
             raise ValueError("targets need their token types to split the loss into pose and mesh")
-        return logits, segment_losses(logits, targets, types)
+        return logits, segment_losses(logits, targets, types, mesh_head)
 
     # --- incremental decoding --------------------------------------------------------------------
     def new_cache(self, batch: int, capacity_tokens: int, device, dtype) -> KVCache:

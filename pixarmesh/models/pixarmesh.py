@@ -80,12 +80,13 @@ class PixARMesh(nn.Module):
         return self.context(z, z_scene, index)
 
     # --- training --------------------------------------------------------------------------------
-    def forward(self, batch: dict, return_logits: bool = False) -> dict:
-        """Next-token losses on ``batch["tokens"]``: loss, pose_loss, mesh_loss (+ counts, + logits)."""
+    def forward(self, batch: dict, return_logits: bool = False, mesh_head: int = 0) -> dict:
+        """Next-token losses on ``batch["tokens"]``: loss, pose_loss, mesh_loss (+ counts, + logits,
+        + head_loss over the first `mesh_head` mesh targets of each row when `mesh_head` > 0)."""
         cond = self.encode(batch)
         tokens, types = batch["tokens"], batch["types"]
         logits, losses = self.decoder(tokens[:, :-1], cond, targets=tokens[:, 1:], types=types[:, 1:],
-                                      num_faces=batch.get("num_faces"))
+                                      num_faces=batch.get("num_faces"), mesh_head=mesh_head)
         if return_logits:
             losses["logits"] = logits
         return losses

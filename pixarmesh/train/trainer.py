@@ -5,8 +5,8 @@
 
 What a step is: the global batch of the step (`sampler.global_batch_indices`, a function of the seed
 and the step only) is split into micro-batches over ranks and accumulation steps; each micro-batch's
-loss is its token mean (pose targets counted `train.pose_loss_weight` times; the logged losses stay
-plain means), gradients are averaged over micro-batches (DDP averages over ranks, the
+loss is its token mean (pose targets counted `train.pose_loss_weight` times, the first
+`train.mesh_head_tokens` mesh targets `train.mesh_head_weight` times; the logged losses stay plain means), gradients are averaged over micro-batches (DDP averages over ranks, the
 accumulation divides by its count), clipped to `grad_clip`, and AdamW steps with the scheduled lr.
 Before each micro-batch the torch RNG is reseeded from (seed, step, micro-batch index), so random
 choices inside the model (face-count dropout) do not depend on the world size, and resuming at a
@@ -67,16 +67,24 @@ class TrainResult:
     run_dir: Path | None = None
 
 
-def objective(out: dict, pose_loss_weight: float = 1.0) -> torch.Tensor:
-    """The loss a micro-batch minimizes: the token mean, with pose targets counted `pose_loss_weight` times.
+def objective(out: dict, pose_loss_weight: float = 1.0, mesh_head_weight: float = 1.0) -> torch.Tensor:
+    """The loss a micro-batch minimizes: the token mean, with pose targets counted `pose_loss_weight`
+    times and the mesh-head targets (``out["head_loss"]``, see `segment_losses`) `mesh_head_weight` times.
 
-    At weight 1 this is `out["loss"]` itself; otherwise (w·Σ pose nll + Σ mesh nll) / (w·n_pose + n_mesh).
+    At weights 1 this is `out["loss"]` itself; otherwise, with w_p, w_h the weights,
+    (w_p·Σ pose nll + Σ mesh nll + (w_h - 1)·Σ head nll) / (w_p·n_pose + n_mesh + (w_h - 1)·n_head).
     """
-    if pose_loss_weight == 1.0:
+    if pose_loss_weight == 1.0 and mesh_head_weight == 1.0:
         return out["loss"]
     n_pose, n_mesh = out["pose_tokens"], out["mesh_tokens"]
     total = pose_loss_weight * out["pose_loss"] * n_pose + out["mesh_loss"] * n_mesh
-    return total / (pose_loss_weight * n_pose + n_mesh).clamp(min=1)
+    count = pose_loss_weight * n_pose + n_mesh
+    if mesh_head_weight != 1.0:
+        if "head_loss" not in out:
+            raise ValueError("mesh_head_weight needs the head loss: call the model with mesh_head > 0")
+        total = total + (mesh_head_weight - 1.0) * out["head_loss"] * out["head_tokens"]
+        count = count + (mesh_head_weight - 1.0) * out["head_tokens"]
+    return total / count.clamp(min=1)
 
 
 def micro_seed(seed: int, step: int, micro_index: int) -> int:
@@ -234,6 +242,7 @@ def train(cfg: Config, data: TrainingData | None = None, val_data: TrainingData 
     best_val = resumed.meta.get("metrics", {}).get("best_val_loss", math.inf) if resumed else math.inf
     batches = iter(loader)
     progress = _progress(dist, start, t.max_steps)
+    mesh_head = t.mesh_head_tokens if t.mesh_head_weight != 1.0 else 0  # head loss only when it is weighted
     try:
         for step in range(start, t.max_steps):
             t0 = time.perf_counter()
@@ -248,8 +257,8 @@ def train(cfg: Config, data: TrainingData | None = None, val_data: TrainingData 
                 torch.manual_seed(micro_seed(t.seed, step, a * dist.world_size + dist.rank))
                 sync = a == plan.accumulation - 1 or not dist.distributed
                 with (contextlib.nullcontext() if sync else net.no_sync()), _autocast(cfg, dist.device):
-                    out = net(batch)
-                (objective(out, t.pose_loss_weight) / plan.accumulation).backward()
+                    out = net(batch, mesh_head=mesh_head)
+                (objective(out, t.pose_loss_weight, t.mesh_head_weight) / plan.accumulation).backward()
                 for k in sums:
                     sums[k] += float(out[k].detach()) / plan.accumulation
                 tokens += int((batch["types"] != 0).sum())

@@ -31,6 +31,26 @@ def test_segment_losses_hand_example():
     assert int(out["pose_tokens"]) == 2 and int(out["mesh_tokens"]) == 1
 
 
+def test_segment_losses_mesh_head_counts_the_first_mesh_targets_of_each_row():
+    # 2 rows over a vocabulary of 2; row 0: POSE SEP MESH MESH EOS, row 1: POSE SEP MESH EOS PAD.
+    # logits give p(target) = 1/2, 3/4, 1/4, ... so each target's nll is known by hand
+    p = torch.tensor([[0.5, 0.75, 0.25, 0.75, 0.5], [0.25, 0.5, 0.75, 0.25, 0.5]])
+    logits = torch.stack([torch.log(p), torch.log(1 - p)], dim=-1)  # (2, 5, 2): target 0 has probability p
+    targets = torch.zeros(2, 5, dtype=torch.long)
+    types = torch.tensor([[T.POSE, T.SEP, T.MESH, T.MESH, T.EOS],
+                          [T.POSE, T.SEP, T.MESH, T.EOS, T.PAD]], dtype=torch.int8)
+    nll = -torch.log(p)
+    out = segment_losses(logits, targets, types, mesh_head=2)
+    # head = the first 2 mesh targets of each row: row 0 positions 2, 3; row 1 positions 2, 3 (its EOS)
+    head = [nll[0, 2], nll[0, 3], nll[1, 2], nll[1, 3]]
+    assert out["head_loss"].item() == pytest.approx(float(sum(head)) / 4)
+    assert int(out["head_tokens"]) == 4
+    assert out["mesh_loss"].item() == pytest.approx(float(nll[0, 2:].sum() + nll[1, 2:4].sum()) / 5)
+    one = segment_losses(logits, targets, types, mesh_head=1)
+    assert one["head_loss"].item() == pytest.approx(float(nll[0, 2] + nll[1, 2]) / 2)
+    assert "head_loss" not in segment_losses(logits, targets, types)  # off by default
+
+
 def test_segment_losses_without_mesh_targets_is_zero():
     logits = torch.zeros(1, 2, 3)
     out = segment_losses(logits, torch.tensor([[1, 2]]), torch.tensor([[T.POSE, T.SEP]], dtype=torch.int8))

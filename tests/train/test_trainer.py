@@ -148,3 +148,18 @@ def test_pose_loss_weight_changes_the_step_but_not_the_logged_loss(tmp_path):
     assert [h["loss"] for h in plain.history if "loss" in h] == [h["loss"] for h in weighted.history if "loss" in h]
     # ... but the weighted objective moved the weights differently
     assert any(not torch.equal(wa[k], wb[k]) for k in wa)
+
+
+def test_mesh_head_weight_changes_the_step_and_weight_one_is_the_plain_run(tmp_path):
+    settings = {"plain": {}, "head_w1": {"mesh_head_tokens": 2},
+                "head_w5": {"mesh_head_tokens": 2, "mesh_head_weight": 5.0}}
+    runs = {}
+    for name, extra in settings.items():
+        cfg = tiny_cfg(tmp_path / name, max_steps=1, **extra)
+        tok, data = data_for(cfg)
+        runs[name] = (train(cfg, data, tokenizer=tok), read_weights(tmp_path / name))
+    logged = {n: [h["loss"] for h in r.history if "loss" in h] for n, (r, _) in runs.items()}
+    assert logged["plain"] == logged["head_w1"] == logged["head_w5"]  # the logged loss is the plain mean
+    w_plain, w_one, w_five = (runs[n][1] for n in settings)
+    assert all(torch.equal(w_plain[k], w_one[k]) for k in w_plain)  # weight 1: the head is not weighted
+    assert any(not torch.equal(w_plain[k], w_five[k]) for k in w_plain)
