@@ -14,10 +14,11 @@ target of n faces (larger counts clamp to max_faces). At inference the face coun
 is used; training drops the true count to 0 with probability ``face_count_dropout`` so the model
 learns that case (the collate function sends 0 already in stage 1).
 
-``forward(tokens, cond, targets=None)`` returns ``(logits, loss)``: logits (B, T, V) for the token
-positions only; loss is a dict with the mean cross-entropy over all counted targets (``loss``) and
-per segment (``pose_loss``, ``mesh_loss``, with their target counts, and on request ``head_loss``
-over the first mesh targets of each row), computed from the target ``types`` (pose = POSE or SEP
+``forward(tokens, cond, targets=None, types=None, num_faces=None, mesh_head=0)`` returns
+``(logits, loss)``: logits (B, T, V) for the token positions only; loss is a dict with the mean
+cross-entropy over all counted targets (``loss``) and per segment (``pose_loss``, ``mesh_loss``, with
+their target counts, and with ``mesh_head`` > 0 ``head_loss`` / ``head_tokens`` over the first
+``mesh_head`` mesh targets of each row), computed from the target ``types`` (pose = POSE or SEP
 targets, mesh = MESH or EOS targets, PAD/BOS never count).
 
 Incremental decoding: ``prefill(tokens, cond)`` runs the prefix and first tokens and returns a

@@ -6,8 +6,10 @@
 What a step is: the global batch of the step (`sampler.global_batch_indices`, a function of the seed
 and the step only) is split into micro-batches over ranks and accumulation steps; each micro-batch's
 loss is its token mean (pose targets counted `train.pose_loss_weight` times, the first
-`train.mesh_head_tokens` mesh targets `train.mesh_head_weight` times; the logged losses stay plain means), gradients are averaged over micro-batches (DDP averages over ranks, the
-accumulation divides by its count), clipped to `grad_clip`, and AdamW steps with the scheduled lr.
+`train.mesh_head_tokens` mesh targets of each sequence `train.mesh_head_weight` times; the logged
+losses stay plain means, plus `head_loss` when the head is weighted), gradients are averaged over
+micro-batches (DDP averages over ranks, the accumulation divides by its count), clipped to
+`grad_clip`, and AdamW steps with the scheduled lr.
 Before each micro-batch the torch RNG is reseeded from (seed, step, micro-batch index), so random
 choices inside the model (face-count dropout) do not depend on the world size, and resuming at a
 step needs no RNG state: 1 process and 2 processes, and an interrupted and an uninterrupted run,
@@ -249,7 +251,7 @@ def train(cfg: Config, data: TrainingData | None = None, val_data: TrainingData 
             lr = lr_at(step, t)
             set_lr(optimizer, lr)
             net.train()
-            sums = {"loss": 0.0, "pose_loss": 0.0, "mesh_loss": 0.0}
+            sums = {"loss": 0.0, "pose_loss": 0.0, "mesh_loss": 0.0, **({"head_loss": 0.0} if mesh_head else {})}
             tokens = 0
             _, micro = micro_batches(plan, step, dist.rank, lengths)
             for a in range(plan.accumulation):

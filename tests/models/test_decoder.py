@@ -49,6 +49,8 @@ def test_segment_losses_mesh_head_counts_the_first_mesh_targets_of_each_row():
     one = segment_losses(logits, targets, types, mesh_head=1)
     assert one["head_loss"].item() == pytest.approx(float(nll[0, 2] + nll[1, 2]) / 2)
     assert "head_loss" not in segment_losses(logits, targets, types)  # off by default
+    pose_only = segment_losses(logits[:, :2], targets[:, :2], types[:, :2], mesh_head=2)  # stage-1 rows
+    assert int(pose_only["head_tokens"]) == 0 and pose_only["head_loss"].item() == 0.0
 
 
 def test_segment_losses_without_mesh_targets_is_zero():

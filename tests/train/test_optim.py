@@ -98,7 +98,7 @@ def test_objective_equals_an_explicitly_weighted_token_mean():
                 seen += 1
                 weight[b, i] = w_head if seen <= k else 1.0
     expected = (nll * weight).sum() / weight.sum()
-    assert float(loss) == pytest.approx(float(expected), rel=1e-6)
+    assert loss.item() == pytest.approx(expected.item(), rel=1e-6)
     (g,) = torch.autograd.grad(loss, logits)
     (g_ref,) = torch.autograd.grad(expected, logits)
     assert torch.allclose(g, g_ref, atol=1e-7)

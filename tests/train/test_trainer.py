@@ -163,3 +163,6 @@ def test_mesh_head_weight_changes_the_step_and_weight_one_is_the_plain_run(tmp_p
     w_plain, w_one, w_five = (runs[n][1] for n in settings)
     assert all(torch.equal(w_plain[k], w_one[k]) for k in w_plain)  # weight 1: the head is not weighted
     assert any(not torch.equal(w_plain[k], w_five[k]) for k in w_plain)
+    first = {n: next(h for h in r.history if "loss" in h) for n, (r, _) in runs.items()}
+    assert "head_loss" in first["head_w5"] and "head_loss" not in first["plain"]  # logged when weighted
+    assert 0 < first["head_w5"]["head_loss"] < float("inf")
