@@ -116,19 +116,17 @@ def test_type_errors_name_field_and_expected_type(tmp_path):
 
 
 def test_validation_errors(tmp_path):
-    c = write(tmp_path / "c.yaml", "data:\n  train_bound: [0.9, 0.5]\n")
-    with pytest.raises(ConfigError, match="train_bound"):
-        load_config(c)
-    c = write(tmp_path / "m.yaml", "train:\n  stage1_mesh_tokens: -1\n")
-    with pytest.raises(ConfigError, match="stage1_mesh_tokens must be >= 0"):
-        load_config(c)
-    c = write(tmp_path / "h.yaml", "train:\n  mesh_head_weight: 20\n")
-    with pytest.raises(ConfigError, match="mesh_head_weight 20.0 has no effect: mesh_head_tokens is 0"):
-        load_config(c)
-    c = write(tmp_path / "n.yaml", "train:\n  mesh_head_tokens: 8\n  mesh_head_weight: -1\n")
-    with pytest.raises(ConfigError, match="mesh_head_tokens and mesh_head_weight must be >= 0"):
-        load_config(c)
-    assert load_config(write(tmp_path / "ok.yaml", "train:\n  mesh_head_tokens: 8\n  mesh_head_weight: 20\n")).train.mesh_head_weight == 20
+    cases = {
+        "data:\n  train_bound: [0.9, 0.5]\n": "train_bound",
+        "train:\n  stage1_mesh_tokens: -1\n": "stage1_mesh_tokens must be >= 0",
+        "train:\n  mesh_head_weight: 20\n": "mesh_head_weight 20.0 has no effect: mesh_head_tokens is 0",
+        "train:\n  mesh_head_tokens: 8\n  mesh_head_weight: -1\n": "mesh_head_tokens and mesh_head_weight must be >= 0",
+    }
+    for i, (text, pattern) in enumerate(cases.items()):
+        with pytest.raises(ConfigError, match=pattern):
+            load_config(write(tmp_path / f"c{i}.yaml", text))
+    ok = load_config(write(tmp_path / "ok.yaml", "train:\n  mesh_head_tokens: 8\n  mesh_head_weight: 20\n"))
+    assert (ok.train.mesh_head_tokens, ok.train.mesh_head_weight) == (8, 20.0)
 
 
 def test_base_errors(tmp_path):
