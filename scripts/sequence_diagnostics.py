@@ -9,7 +9,9 @@ the token greedy decoding would choose there (`pixarmesh.eval.sequence_diagnosti
   before leaving the GT, and how many sequences it reproduces to the end;
 - left to itself (greedy, nothing forced), which catalogue model each object's generated mesh starts
   as (`--identity K`: its first K mesh tokens against those of every model of the train split and of
-  this one): the right model, another of its class, one of another class, or none.
+  this one): the right model, another of its class, one of another class, or none. The JSON also
+  lists it per object (`identity.per_object`: uid, inst_id, model_id, identity), to join with the
+  per-object scores of `pixarmesh eval` (`details.json`).
 
 Run it on the train split to see whether the model has learned its training meshes at all, and on
 the test split to see whether it knows which mesh an object is:
@@ -133,8 +135,10 @@ def main(argv=None) -> int:
             for s in samples:  # a scored object's own model is always in the catalogue
                 if s["model_id"] not in models:
                     models[s["model_id"]], class_of[s["model_id"]] = ds.mesh_tokens(s["model_id"]), s["class_id"]
-            identities += [mesh_identity(parse_object_sequence(tok, g.tokens).mesh_tokens, s["model_id"], models,
-                                         class_of, args.identity) for g, s in zip(gens, samples, strict=True)]
+            identities += [{"uid": s["uid"], "inst_id": int(s["inst_id"]), "model_id": s["model_id"],
+                            "identity": mesh_identity(parse_object_sequence(tok, g.tokens).mesh_tokens, s["model_id"],
+                                                      models, class_of, args.identity)}
+                           for g, s in zip(gens, samples, strict=True)]
 
     def stack(parts):  # rows of different lengths, padded with False
         return np.concatenate([np.pad(x, ((0, 0), (0, width - x.shape[1]))) for x in parts])
@@ -147,7 +151,8 @@ def main(argv=None) -> int:
         starts = Counter(tuple(t[: args.identity].tolist()) for t in models.values())
         result["identity"] = {"tokens": args.identity, "catalogue_models": len(models),
                               "models_sharing_their_start": sum(c for c in starts.values() if c > 1),
-                              **{name: identities.count(name) for name in IDENTITIES}}
+                              **{name: sum(o["identity"] == name for o in identities) for name in IDENTITIES},
+                              "per_object": identities}
 
     def pct(x):
         return "  —  " if x is None else f"{100 * x:5.1f}"

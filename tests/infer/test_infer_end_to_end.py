@@ -215,3 +215,7 @@ def test_sequence_diagnostics_script_sees_a_memorized_split(overfit, tmp_path, c
     models = {s["model_id"] for s in gt}
     assert result["identity"]["right model"] == 3 and result["identity"]["catalogue_models"] == len(models)
     assert "right model 3, other model of its class 0" in printed
+    per_object = result["identity"]["per_object"]  # one row per scored object, in the split's order
+    assert [(o["uid"], o["inst_id"], o["model_id"]) for o in per_object] == [
+        (s["uid"], int(s["inst_id"]), s["model_id"]) for s in gt]
+    assert all(o["identity"] == "right model" for o in per_object)
