@@ -72,8 +72,15 @@ def _subset(reader: PackedReader, split: str, name: str) -> list[str]:
 
 
 def _mean(rows: list[dict], key: str) -> float | None:
-    vals = [r[key] for r in rows if r.get(key) is not None and np.isfinite(r[key])]
-    return float(np.mean(vals)) if vals else None
+    """Mean of `key` over the rows that have it (None: not applicable, e.g. the seconds of a missing image).
+
+    A non-finite value is a bug in the scoring, never a value to leave out quietly: it raises.
+    """
+    present = [r for r in rows if r.get(key) is not None]
+    bad = [r.get("uid") for r in present if not np.isfinite(r[key])]
+    if bad:
+        raise ValueError(f"non-finite {key!r} in {len(bad)} row(s), e.g. image {bad[0]!r}")
+    return float(np.mean([r[key] for r in present])) if present else None
 
 
 def _match(pred: PredictedImage | None) -> dict[int, object]:

@@ -100,6 +100,8 @@ def _load_image(folder: Path) -> PredictedImage:
                 v, f = read_ply(folder / o.mesh)
             except DataError as e:  # an unreadable or empty mesh fails this object, not the image
                 ok, error = False, str(e)
+            if ok and not np.isfinite(v).all():
+                ok, error, v, f = False, "mesh has non-finite vertex coordinates", None, None
             if ok and not has_area(v, f):
                 ok, error, v, f = False, "mesh has no area (all faces degenerate)", None, None
         objects.append(PredictedObject(

@@ -10,9 +10,15 @@ pre-align the prediction by the cube root of the oriented-box volume ratio and b
 7-DoF alignment (`scene_steps`), then score CD, CD-S (prediction -> GT only) and F-score.
 
 A missing or failed prediction is scored, not dropped: F-score 0, and the CD of a prediction
-collapsed to a single point at the GT's AABB centre (finite, growing with the object's size). The
+collapsed to a single point at the GT's AABB centre (finite, growing with the object's size); its
+CD-S is the GT -> point term of that CD, never the point -> GT term, which is near 0 whenever some GT
+surface passes near the centre and would score a missing scene better than a partial one. The
 reference instead leaves such objects out of its averages; `EvalConfig.skip_failed` reproduces that,
 and the tables say so when it is on.
+
+The scene pre-alignment scale is the cube root of the oriented-box volume ratio. When either cloud
+is flat (or a line), its volume says nothing about its size, so the ratio falls back to the square
+root of the ratio of the two largest extents' products (or to the ratio of the longest extents).
 """
 
 from __future__ import annotations
@@ -25,7 +31,8 @@ from pixarmesh.eval.metrics import chamfer_distance, chamfer_one_way, f_score
 from pixarmesh.geometry.boxes import transform_points
 from pixarmesh.schema import EvalConfig
 
-__all__ = ["sample_surface", "has_area", "normalize_cloud", "object_metrics", "scene_metrics", "oriented_box_volume"]
+__all__ = ["sample_surface", "has_area", "normalize_cloud", "object_metrics", "scene_metrics", "oriented_extents",
+           "prealign_scale"]
 
 Mesh = tuple[np.ndarray, np.ndarray]  # (vertices (V, 3), faces (F, 3))
 
@@ -39,10 +46,12 @@ def sample_surface(vertices: np.ndarray, faces: np.ndarray, count: int, seed: in
 
 
 def has_area(vertices: np.ndarray, faces: np.ndarray) -> bool:
-    """True when the mesh has at least one face of positive area (so it can be sampled)."""
+    """True when the mesh can be sampled: finite vertices and at least one face of positive area."""
     if faces is None or len(faces) == 0:
         return False
     v = np.asarray(vertices, np.float64)
+    if not np.isfinite(v).all():
+        return False
     f = np.asarray(faces, np.int64)
     return bool((np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1) > 0).any())
 
@@ -54,10 +63,32 @@ def normalize_cloud(points: np.ndarray) -> np.ndarray:
     return (points - (lo + hi) / 2) / (extent if extent > 0 else 1.0)
 
 
-def oriented_box_volume(points: np.ndarray) -> float:
-    """Volume of the minimum-volume oriented bounding box of `points` (trimesh)."""
-    _, extents = trimesh.bounds.oriented_bounds(np.asarray(points, np.float64))
-    return float(np.prod(np.maximum(extents, 1e-9)))
+def oriented_extents(points: np.ndarray) -> np.ndarray:
+    """(3,) side lengths of the minimum-volume oriented bounding box of `points` (trimesh), largest first."""
+    points = np.asarray(points, np.float64)
+    try:
+        _, extents = trimesh.bounds.oriented_bounds(points)
+    except Exception:  # noqa: BLE001 - a line or a point: no hull; trimesh fails in several ways
+        centred = points - points.mean(axis=0)
+        axes = np.linalg.svd(centred, full_matrices=False)[2]  # (3, 3) principal axes
+        proj = centred @ axes.T
+        extents = proj.max(axis=0) - proj.min(axis=0)
+    return np.sort(np.asarray(extents, np.float64))[::-1]
+
+
+FLAT = 1e-3  # an oriented-box side below this fraction of the longest side counts as flat
+
+
+def prealign_scale(gt: np.ndarray, pred: np.ndarray) -> float:
+    """Scale taking `pred` (N, 3) to the size of `gt` (M, 3): (volume ratio)^(1/3) of the oriented boxes.
+
+    Only the sides that are not flat in both clouds take part: (product ratio)^(1/k) over the k largest.
+    """
+    eg, ep = oriented_extents(gt), oriented_extents(pred)
+    if eg[0] <= 0 or ep[0] <= 0:
+        return 1.0  # a single point: no size to match
+    k = int(min((eg >= FLAT * eg[0]).sum(), (ep >= FLAT * ep[0]).sum()))
+    return float((np.prod(eg[:k]) / np.prod(ep[:k])) ** (1 / k))
 
 
 def _scores(pred: np.ndarray, gt: np.ndarray, cfg: EvalConfig, one_way: bool) -> dict:
@@ -70,9 +101,15 @@ def _scores(pred: np.ndarray, gt: np.ndarray, cfg: EvalConfig, one_way: bool) ->
 
 
 def _failed(gt: np.ndarray, cfg: EvalConfig, one_way: bool) -> dict:
-    """Scores of a missing prediction: CD of a single point at the GT's AABB centre, F-score 0."""
+    """Scores of a missing prediction: CD of a single point at the GT's AABB centre, F-score 0.
+
+    CD-S is the GT -> point term (the point -> GT term alone could be ~0 and reward a missing scene).
+    """
     lo, hi = gt.min(axis=0), gt.max(axis=0)
-    out = _scores(((lo + hi) / 2)[None], gt, cfg, one_way)
+    centre = ((lo + hi) / 2)[None]  # (1, 3)
+    out = _scores(centre, gt, cfg, one_way=False)
+    if one_way:
+        out["cd_s"] = chamfer_one_way(gt, centre)
     out.update(f_score=0.0, precision=0.0, recall=0.0, f_score_loose=0.0, failed=True)
     return out
 
@@ -111,7 +148,7 @@ def scene_metrics(pred: list[Mesh], gt: list[Mesh], cfg: EvalConfig, seed: int =
     if not pred:
         return _failed(gt_pts, cfg, one_way=True)
     pred_pts = sample_surface(*_compose(pred), cfg.points_per_mesh, seed=cfg.seed + seed + 1)
-    scale = (oriented_box_volume(gt_pts) / oriented_box_volume(pred_pts)) ** (1 / 3)
+    scale = prealign_scale(gt_pts, pred_pts)
     pre = (pred_pts - pred_pts.mean(axis=0)) * scale + gt_pts.mean(axis=0)
     fit = align_7dof(pre, gt_pts, _settings(cfg, cfg.scene_steps, cfg.seed + seed), device=device)
     return {**_scores(transform_points(fit.transform, pre), gt_pts, cfg, one_way=True), "failed": False}

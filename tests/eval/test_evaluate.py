@@ -144,3 +144,24 @@ def test_metrics_baseline_is_the_class_baseline_when_a_no_classes_run_is_given_f
                  baseline_dirs=[tmp_path / "agnostic", tmp_path / "classes"], progress=False)
     assert m["baseline"]["method"] == "baseline"
     assert [r["method"] for r in m["runs"]] == ["pixarmesh", "baseline_no_classes", "baseline"]
+
+
+def test_a_non_finite_mesh_fails_its_object_not_the_run(toy_world, tmp_path):
+    written = write_perfect_predictions(toy_world, tmp_path / "pred")
+    uid, objects = written[0]
+    path = tmp_path / "pred" / uid / objects[0]["mesh"]
+    mesh = trimesh.load(path, process=False)
+    v = mesh.vertices.copy()
+    v[0] = np.nan
+    trimesh.Trimesh(v, mesh.faces, process=False).export(path)
+    res = evaluate_predictions(tmp_path / "pred", toy_world, SMALL)
+    assert res["failures"] == {"mesh has non-finite vertex coordinates": 1}
+    assert res["object"]["failed"] == 1 and res["object"]["count"] == res["objects_expected"]
+
+
+def test_a_non_finite_score_raises_instead_of_leaving_the_row_out():
+    from pixarmesh.eval.evaluate import _mean
+
+    assert _mean([{"cd": 1.0}, {"cd": 3.0}, {"cd": None}], "cd") == 2.0  # None: not applicable
+    with pytest.raises(ValueError, match="non-finite 'cd' in 1 row.*'img-7'"):
+        _mean([{"uid": "img-1", "cd": 1.0}, {"uid": "img-7", "cd": float("nan")}], "cd")

@@ -129,3 +129,54 @@ def test_a_prediction_without_area_fails_instead_of_crashing():
     assert res["failed"] and res["f_score"] == 0.0
     scene = scene_metrics([flat, (box.vertices, box.faces)], [(box.vertices, box.faces)], cfg)
     assert not scene["failed"] and scene["f_score"] > 50  # the degenerate object is left out of the scene
+
+
+def test_a_missing_scene_scores_no_better_than_a_partial_one():
+    from pixarmesh.eval.metrics import chamfer_one_way
+    from pixarmesh.eval.protocol import sample_surface, scene_metrics
+
+    cfg = _small_protocol()
+    # a small box at the room's centre: the collapsed "prediction" point lies on it
+    boxes = [trimesh.creation.box(extents=e, transform=trimesh.transformations.translation_matrix(c))
+             for e, c in [([0.2, 0.2, 0.2], [0, 0, 0]), ([0.5, 1, 0.5], [-2, 0, 0]), ([0.5, 1, 0.5], [2, 0, 0])]]
+    gt = [(b.vertices, b.faces) for b in boxes]
+    missing = scene_metrics([], gt, cfg)
+    partial = scene_metrics(gt[1:2], gt, cfg)
+    assert missing["failed"] and missing["cd_s"] > partial["cd_s"]
+    # the failed CD-S is the GT -> centre term: the mean squared distance of the GT points to the AABB centre
+    scene = (np.concatenate([b.vertices for b in boxes]), np.concatenate([b.faces + 8 * i for i, b in enumerate(boxes)]))
+    pts = sample_surface(*scene, cfg.points_per_mesh, seed=cfg.seed)  # the GT sample scene_metrics draws
+    centre = (pts.min(0) + pts.max(0)) / 2
+    assert missing["cd_s"] == pytest.approx(chamfer_one_way(pts, centre[None]))
+    assert missing["cd_s"] == pytest.approx(((pts - centre) ** 2).sum(1).mean())
+    assert missing["cd_s"] <= missing["cd"]
+
+
+def test_prealign_scale_matches_sizes_and_survives_flat_clouds():
+    from pixarmesh.eval.protocol import prealign_scale, scene_metrics
+
+    rng = np.random.default_rng(0)
+    solid = rng.uniform(-1, 1, (2000, 3)) * [1.0, 0.5, 0.25]  # extents 2 x 1 x 0.5
+    assert prealign_scale(solid, 0.5 * solid) == pytest.approx(2.0, rel=1e-6)
+    flat = solid * [1, 1, 0]  # extents 2 x 1 x 0: its volume is 0
+    assert prealign_scale(flat, 0.25 * flat) == pytest.approx(4.0, rel=1e-6)
+    line = solid * [1, 0, 0]
+    assert prealign_scale(line, 0.5 * line) == pytest.approx(2.0, rel=1e-6)
+    assert prealign_scale(solid, flat) == pytest.approx(1.0, rel=1e-4)  # the two sides both clouds have
+    # a flat prediction of a thin slab (a rug) is not blown up by the volume ratio
+    cfg = _small_protocol()
+    slab = trimesh.creation.box(extents=[1.0, 0.01, 0.8])
+    rug = (np.array([[-0.5, 0, -0.4], [0.5, 0, -0.4], [0.5, 0, 0.4], [-0.5, 0, 0.4]]), np.array([[0, 1, 2], [0, 2, 3]]))
+    res = scene_metrics([rug], [(slab.vertices, slab.faces)], cfg)
+    assert not res["failed"] and res["cd"] < 1e-2
+
+
+def test_a_mesh_with_a_non_finite_vertex_cannot_be_sampled():
+    from pixarmesh.eval.protocol import has_area, object_metrics
+
+    box = trimesh.creation.box()
+    v = box.vertices.copy()
+    for bad in (np.nan, np.inf):
+        v[0] = bad
+        assert not has_area(v, box.faces)
+        assert object_metrics((v, box.faces), (box.vertices, box.faces), _small_protocol())["failed"]
