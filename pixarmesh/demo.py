@@ -38,9 +38,11 @@ DEMO_WORLD = {"scenes": 120, "seed": 0, "height": 192, "width": 256, "models_per
 # Model inference flags: decoded boxes grown to hold the central 96% of each object's observed points
 # (the tiny model's boxes come out too small; test box IoU 14% -> 41% on GT inputs). Off in the paper.
 DEMO_INFER = ["--grow-boxes", "0.02"]
-# The evaluation protocol on the CPU (the paper's constants are the defaults of `pixarmesh eval`)
+# The evaluation protocol on the CPU (the paper's constants are the defaults of `pixarmesh eval`).
+# Every visible object is scored: the reference's 1600-pixel mask rule is meant for 484x648 images,
+# and the toy images have 6x fewer pixels.
 DEMO_PROTOCOL = ["eval.points_per_mesh=1500", "eval.fit_points=800", "eval.restarts=6",
-                 "eval.object_steps=25", "eval.scene_steps=40"]
+                 "eval.object_steps=25", "eval.scene_steps=40", "eval.min_mask_area=0"]
 # Metrics where lower is better; every other compared metric is higher-is-better
 _LOWER_IS_BETTER = {("object", "cd"), ("scene", "cd"), ("scene", "cd_s")}
 _COMPARED = [("object", "cd"), ("object", "f_score"), ("scene", "cd"), ("scene", "cd_s"), ("scene", "f_score"),

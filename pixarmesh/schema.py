@@ -157,6 +157,8 @@ class EvalConfig:
     f_threshold_loose: float = param(0.1, "second, looser F-score threshold reported beside the main one")
     seed: int = param(0, "seed for surface sampling and alignment restarts")
     skip_failed: bool = param(False, "reproduce the reference's rule of dropping failed objects from the averages")
+    min_mask_area: int = param(1600, "object level: GT objects whose panoptic mask has fewer pixels are not scored "
+                                     "(the reference script's 1600 at 484x648; 0 scores every visible object)")
 
 
 @dataclass

@@ -1,9 +1,11 @@
 """Score a prediction folder against the ground truth of a packed dataset (the reference protocol).
 
-Per image of the object subset (`meta/test_obj.jsonl`, else every image of the split): every GT
-object is scored at the object level against the prediction standing for it (same `inst_id`); a GT
-object without an ok prediction is a failure, scored as a collapsed prediction (see
-`protocol.py`) and counted against coverage. Per image of the scene subset (`meta/test_scene.jsonl`,
+Per image of the object subset (`meta/test_obj.jsonl`; without that file every image of the split,
+with a warning, and the result records which): every GT object whose panoptic mask has at least
+`min_mask_area` pixels (the reference script's rule; the others are counted as skipped) is scored
+at the object level against the prediction standing for it (same `inst_id`); a GT object without an
+ok prediction is a failure, scored as a collapsed prediction (see `protocol.py`). Coverage counts
+every visible GT object of every evaluated image. Per image of the scene subset (`meta/test_scene.jsonl`,
 else every image): the composed scene (every ok prediction, placed in the gravity frame) against the
 GT scene (every GT object placed by `wrd2cam_rect @ transform`): CD, CD-S, F-score; layout box IoU
 with Hungarian matching of every predicted box (an ok object's placed mesh box, or the box fit of a
@@ -17,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +42,7 @@ class GTObject:
     local: tuple[np.ndarray, np.ndarray]  # (vertices (V, 3), faces (F, 3)) in the object's local frame
     to_gravity: np.ndarray  # (4, 4) local -> gravity frame
     bounds: np.ndarray  # (2, 3) local AABB
+    mask_area: int  # pixels of its panoptic mask (not eroded)
 
     def placed(self) -> tuple[np.ndarray, np.ndarray]:
         return transform_points(self.to_gravity, self.local[0]), self.local[1]
@@ -54,21 +58,24 @@ def _gt_objects(reader: PackedReader, split: str, uid: str) -> list[GTObject]:
         cls = rec.object_class(o.inst_id)
         if not is_object_class(cls):
             continue
-        out.append(GTObject(o.inst_id, int(cls), (o.vertices, o.faces), rec.wrd2cam_rect @ o.transform, o.bounds))
+        out.append(GTObject(o.inst_id, int(cls), (o.vertices, o.faces), rec.wrd2cam_rect @ o.transform, o.bounds,
+                            int(rec.object_mask(o.inst_id).sum())))
     return out
 
 
-def _subset(reader: PackedReader, split: str, name: str) -> list[str]:
+def _subset(reader: PackedReader, split: str, name: str) -> tuple[list[str], str | None]:
+    """(image uids, the subset file used; None: the file is missing and every image of the split is used)."""
     uids = reader.object_table(split)["uid"]
     try:
         wanted = [s["image_id"] for s in reader.eval_subset(name)]
-    except DataError:
-        return list(uids)
+    except DataError as e:
+        warnings.warn(f"{e}: evaluating every image of split {split!r} instead", stacklevel=3)
+        return list(uids), None
     missing = [u for u in wanted if u not in uids]
     if missing:
         raise DataError(f"{reader.root}/meta/{name}.jsonl: {len(missing)} image(s) not in split {split!r}, "
                         f"e.g. {missing[0]!r}")
-    return wanted
+    return wanted, f"meta/{name}.jsonl"
 
 
 def _mean(rows: list[dict], key: str) -> float | None:
@@ -97,10 +104,11 @@ def evaluate_predictions(predictions: str | Path | PredictionSet, data_root: str
     """Metrics of one prediction folder (see the module docstring); plain JSON-ready dict."""
     preds = predictions if isinstance(predictions, PredictionSet) else read_predictions(predictions)
     reader = PackedReader(data_root)
-    obj_uids = _subset(reader, split, f"{split}_obj")
-    scene_uids = _subset(reader, split, f"{split}_scene")
+    obj_uids, obj_subset = _subset(reader, split, f"{split}_obj")
+    scene_uids, scene_subset = _subset(reader, split, f"{split}_scene")
     t0 = time.perf_counter()
     object_rows, scene_rows, failures = [], [], {}
+    small_masks = 0  # GT objects below min_mask_area, not scored at the object level
     gt_total = gt_covered = 0
     uids = list(dict.fromkeys(obj_uids + scene_uids))
     bar = None
@@ -123,6 +131,9 @@ def evaluate_predictions(predictions: str | Path | PredictionSet, data_root: str
                     failures[o.error] = failures.get(o.error, 0) + 1
         if uid in obj_uids:
             for k, g in enumerate(gt):
+                if g.mask_area < cfg.min_mask_area:
+                    small_masks += 1
+                    continue
                 p = matched.get(g.inst_id)
                 row = object_metrics(None if p is None else (p.vertices, p.faces), g.local, cfg,
                                      seed=1000 * n + k, device=device)
@@ -152,7 +163,7 @@ def evaluate_predictions(predictions: str | Path | PredictionSet, data_root: str
         "predictions": str(preds.root),
         "object": {"cd": _mean(scored_objects, "cd"), "f_score": _mean(scored_objects, "f_score"),
                    "f_score_loose": _mean(scored_objects, "f_score_loose"), "count": len(scored_objects),
-                   "failed": sum(r["failed"] for r in object_rows)},
+                   "failed": sum(r["failed"] for r in object_rows), "small_masks_skipped": small_masks},
         "scene": {"cd": _mean(scored_scenes, "cd"), "cd_s": _mean(scored_scenes, "cd_s"),
                   "f_score": _mean(scored_scenes, "f_score"), "f_score_loose": _mean(scored_scenes, "f_score_loose"),
                   "count": len(scored_scenes), "failed": sum(r["failed"] for r in scene_rows)},
@@ -165,7 +176,8 @@ def evaluate_predictions(predictions: str | Path | PredictionSet, data_root: str
         "faces_per_scene": _mean(scene_rows, "faces"),
         "vertices_per_scene": _mean(scene_rows, "vertices"),
         "seconds_per_scene": _mean(scene_rows, "seconds"),
-        "protocol": {**dataclasses.asdict(cfg), "split": split, "object_images": len(obj_uids),
+        "protocol": {**dataclasses.asdict(cfg), "split": split, "object_subset": obj_subset,
+                     "scene_subset": scene_subset, "object_images": len(obj_uids),
                      "scene_images": len(scene_uids)},
         "eval_seconds": time.perf_counter() - t0,
         "per_object": object_rows,

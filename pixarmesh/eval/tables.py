@@ -33,9 +33,13 @@ def protocol_line(protocol: dict) -> str:
     p = protocol
     skip = "failed objects DROPPED from the averages (reference rule)" if p.get("skip_failed") else \
         "failed objects scored, not dropped"
+    subsets = " / ".join(p.get(k) or "the whole split" for k in ("object_subset", "scene_subset"))
+    small = (f"objects with masks under {p['min_mask_area']} px not scored" if p.get("min_mask_area")
+             else "every visible object scored")
     return (f"Protocol: {p['points_per_mesh']} points per mesh, alignment {p['restarts']} restarts x "
             f"{p['object_steps']}/{p['scene_steps']} steps (object/scene) on {p['fit_points']} points, F-score at "
-            f"{p['f_threshold']} (squared distance); {p['object_images']} object / {p['scene_images']} scene images; {skip}.")
+            f"{p['f_threshold']} (squared distance); {p['object_images']} object / {p['scene_images']} scene images "
+            f"({subsets}); {small}; {skip}.")
 
 
 def markdown_tables(runs: list[dict]) -> str:

@@ -15,13 +15,13 @@ from pixarmesh.data.augment import SceneTransform
 from pixarmesh.data.front3d import PackedReader
 from pixarmesh.data.schema import CLASS_NAMES, is_object_class
 from pixarmesh.eval.evaluate import evaluate_predictions
-from pixarmesh.eval.tables import run_label
+from pixarmesh.eval.tables import protocol_line, run_label
 from pixarmesh.geometry.boxes import aabb_corners, transform_points
 from pixarmesh.geometry.mesh import normalize_to_unit_cube
 from pixarmesh.schema import EvalConfig
 
 REPO = Path(__file__).resolve().parents[2]
-SMALL = EvalConfig(points_per_mesh=600, fit_points=300, restarts=4, object_steps=30, scene_steps=40)
+SMALL = EvalConfig(points_per_mesh=600, fit_points=300, restarts=4, object_steps=30, scene_steps=40, min_mask_area=0)
 
 
 def write_perfect_predictions(root: Path, out: Path, fail: set[int] = frozenset(), skip_uids=()) -> list:
@@ -165,3 +165,32 @@ def test_a_non_finite_score_raises_instead_of_leaving_the_row_out():
     assert _mean([{"cd": 1.0}, {"cd": 3.0}, {"cd": None}], "cd") == 2.0  # None: not applicable
     with pytest.raises(ValueError, match="non-finite 'cd' in 1 row.*'img-7'"):
         _mean([{"uid": "img-1", "cd": 1.0}, {"uid": "img-7", "cd": float("nan")}], "cd")
+
+
+def test_objects_under_the_mask_area_rule_are_skipped_and_counted(toy_world, tmp_path):
+    write_perfect_predictions(toy_world, tmp_path / "pred")
+    reader = PackedReader(toy_world)
+    areas = []
+    for row in range(reader.num_rows("test")):
+        rec = reader.record("test", row)
+        areas += [int(rec.object_mask(o.inst_id).sum()) for o in rec.objects if is_object_class(rec.object_class(o.inst_id))]
+    threshold = int(np.median(areas))
+    res = evaluate_predictions(tmp_path / "pred", toy_world, EvalConfig(**{**SMALL.__dict__, "min_mask_area": threshold}))
+    assert res["object"]["count"] == sum(a >= threshold for a in areas) < len(areas)
+    assert res["object"]["small_masks_skipped"] == sum(a < threshold for a in areas)
+    assert res["coverage"] == 1.0 and res["objects_expected"] == len(areas)  # coverage still counts every object
+    assert f"masks under {threshold} px not scored" in protocol_line(res["protocol"])
+    assert "every visible object scored" in protocol_line(evaluate_predictions(tmp_path / "pred", toy_world, SMALL)["protocol"])
+
+
+def test_a_missing_subset_file_warns_and_is_recorded(toy_world, tmp_path):
+    import shutil
+
+    root = tmp_path / "world"
+    shutil.copytree(toy_world, root, symlinks=True)
+    (root / "meta" / "test_obj.jsonl").unlink()
+    write_perfect_predictions(root, tmp_path / "pred")
+    with pytest.warns(UserWarning, match="test_obj.jsonl: evaluation subset file not found"):
+        res = evaluate_predictions(tmp_path / "pred", root, SMALL)
+    assert res["protocol"]["object_subset"] is None and res["protocol"]["scene_subset"] == "meta/test_scene.jsonl"
+    assert "(the whole split / meta/test_scene.jsonl)" in protocol_line(res["protocol"])
