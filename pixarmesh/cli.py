@@ -65,6 +65,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--val-scenes", type=int, default=None, help="scenes in the val split (default ~10 %%)")
     p.set_defaults(func=_run_make_toy_data)
 
+    p = sub.add_parser("check-data", help="check a packed dataset against the conventions the code assumes (frames, bounds, mirrored instances, subsets) on a few rows")
+    p.add_argument("--data", required=True, help="dataset root (packed/, meta/)")
+    p.add_argument("--split", default="train", help="split whose rows are checked")
+    p.add_argument("--rows", type=int, default=8, help="rows to check (seeded random choice)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the row choice")
+    p.add_argument("--json", default=None, help="also write the report to this JSON file")
+    p.set_defaults(func=_run_check_data)
+
     p = sub.add_parser("preprocess", help="high-poly meshes -> artist-compatible meshes + records (merge, planar + quadric decimation, Hausdorff selection)")
     p.add_argument("input", help="folder of meshes (recursive: .obj .ply .glb .off) or a list file (one path per line)")
     p.add_argument("--out", required=True, help="output folder: <rel>/<stem>.ply + .json per mesh, summary.json")
@@ -227,6 +235,25 @@ def _run_make_toy_data(args: argparse.Namespace) -> int:
         return 2
     print(json.dumps(summary, indent=1))
     return 0
+
+
+def _run_check_data(args: argparse.Namespace) -> int:
+    """Exit 0 when every check passes, 1 when one fails, 2 when the dataset cannot be read."""
+    import json
+
+    from pixarmesh.data.checks import check_dataset, format_report
+    from pixarmesh.data.front3d import DataError
+    from pixarmesh.io import atomic_write_text
+
+    try:
+        report = check_dataset(args.data, args.split, args.rows, args.seed)
+    except DataError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(format_report(report))
+    if args.json:
+        atomic_write_text(args.json, json.dumps(report, indent=1))
+    return 0 if report["ok"] else 1
 
 
 def _run_preprocess(args: argparse.Namespace) -> int:
