@@ -181,14 +181,18 @@ class PackedReader:
     def object_table(self, split: str) -> dict:
         """Per row: {"uid": [...], "inst_ids", "model_ids", "bounds", "transforms"} (lists), cached.
 
-        Read column-wise through pyarrow, so the heavy `vertices` / `faces` lists are never converted.
+        Read field by field and chunk by chunk through pyarrow (zero-copy child arrays), so the heavy
+        `vertices` / `faces` lists are never copied or converted.
         """
+        import pyarrow as pa
+
         if split not in self._tables:
             table = self.split(split).data.table
-            objects = table.column("objects").combine_chunks()
+            objects = table.column("objects")
             out = {"uid": table.column("uid").to_pylist()}
             for name in SMALL_OBJECT_FIELDS:
-                out[name] = objects.field(name).to_pylist()
+                out[name] = pa.chunked_array([c.field(name) for c in objects.chunks],
+                                             type=objects.type.field(name).type).to_pylist()
             self._tables[split] = out
         return self._tables[split]
 

@@ -1,0 +1,30 @@
+"""The packed reader: what it reads (object table, parquet layouts) and how it rejects bad rows and inputs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pyarrow as pa
+
+from pixarmesh.data.front3d import PackedReader
+
+
+def test_object_table_reads_chunked_splits_without_copying_the_meshes(toy_world):
+    import datasets
+
+    reader = PackedReader(toy_world)
+    both = datasets.concatenate_datasets([reader.split("train"), reader.split("val")])
+    objects = both.data.table.column("objects")
+    assert objects.num_chunks >= 2
+    mesh_bytes = sum(c.field(n).nbytes for c in objects.chunks for n in ("vertices", "faces"))
+    reader._splits["both"] = both
+    pool = pa.proxy_memory_pool(pa.default_memory_pool())
+    before = pa.default_memory_pool()
+    pa.set_memory_pool(pool)
+    try:
+        table = reader.object_table("both")
+    finally:
+        pa.set_memory_pool(before)
+    assert pool.max_memory() < mesh_bytes / 20  # combining the chunks would copy every mesh (>= mesh_bytes)
+    for key in ("uid", "inst_ids", "model_ids", "bounds", "transforms"):
+        assert table[key] == reader.object_table("train")[key] + reader.object_table("val")[key]
+    assert np.asarray(table["transforms"][-1]).shape[1:] == (4, 4)
