@@ -1,7 +1,8 @@
 """Reader for the packed 3D-FRONT schema (and the toy world, which writes the same schema).
 
-`PackedReader(root)` opens `root/packed` (a `save_to_disk` DatasetDict, or parquet files named
-`<split>-*.parquet` / `<split>/*.parquet`) or such a folder directly, and gives per split:
+`PackedReader(root)` opens `root/packed` (a `save_to_disk` DatasetDict, or parquet files: shards
+`[data/]<split>-00000-of-00001.parquet` as the Hub writes them, `<split>/*.parquet` or `<split>.parquet`)
+or such a folder directly, and gives per split:
 
 - `record(split, i)` -> `ImageRecord` with decoded arrays (depth in metres, panoptic class and
   instance maps, the camera, the objects; GT meshes only with `with_meshes=True`);
@@ -16,6 +17,7 @@ Every problem with a file raises `DataError` naming the file and what is wrong.
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -126,6 +128,22 @@ def _decode_image_cell(cell, where: str) -> np.ndarray:
     return a
 
 
+_SHARD = re.compile(r"^(?P<split>.+?)-\d+-of-\d+$")  # the Hub's shard names: `<split>-00000-of-00001`
+_NUMBERED = re.compile(r"^(?P<split>.+?)-\d+$")  # `<split>-00000`
+
+
+def _parquet_split(path: Path, root: Path) -> str:
+    """The split of a parquet file under `root`: the `<split>` of a shard name (`[data/]train-00000-of-00003`),
+    else its folder (`train/part-0.parquet`), else its stem without a shard number (`train[-00000].parquet`)."""
+    m = _SHARD.match(path.stem)
+    if m:
+        return m["split"]
+    if path.parent != root:
+        return path.parent.name
+    m = _NUMBERED.match(path.stem)
+    return m["split"] if m else path.stem
+
+
 class PackedReader:
     """The packed dataset under `root` (a dataset root holding `packed/`, or the packed folder itself)."""
 
@@ -153,7 +171,7 @@ class PackedReader:
                 raise DataError(f"{path}: cannot load the saved DatasetDict ({e})") from e
         files: dict[str, list[str]] = {}
         for p in sorted(path.rglob("*.parquet")):
-            split = p.parent.name if p.parent != path else p.name.split("-")[0].split(".")[0]
+            split = _parquet_split(p, path)
             files.setdefault(split, []).append(str(p))
         if not files:
             raise DataError(f"{path}: neither a save_to_disk DatasetDict nor parquet files")

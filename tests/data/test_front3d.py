@@ -28,3 +28,20 @@ def test_object_table_reads_chunked_splits_without_copying_the_meshes(toy_world)
     for key in ("uid", "inst_ids", "model_ids", "bounds", "transforms"):
         assert table[key] == reader.object_table("train")[key] + reader.object_table("val")[key]
     assert np.asarray(table["transforms"][-1]).shape[1:] == (4, 4)
+
+
+def test_parquet_split_names_from_shards_folders_and_stems(toy_world, tmp_path):
+    reader = PackedReader(toy_world)
+    layouts = {  # file under the packed folder, per split
+        "hub": {s: f"data/{s}-00000-of-00001.parquet" for s in reader.splits},
+        "folders": {s: f"{s}/part-0.parquet" for s in reader.splits},
+        "stems": {s: f"{s}.parquet" for s in reader.splits},
+    }
+    for name, files in layouts.items():
+        for split, rel in files.items():
+            (tmp_path / name / rel).parent.mkdir(parents=True, exist_ok=True)
+            reader.split(split).to_parquet(str(tmp_path / name / rel))
+        pq = PackedReader(tmp_path / name)
+        assert pq.splits == ["test", "train", "val"], name
+        for split in pq.splits:
+            assert pq.object_table(split)["uid"] == reader.object_table(split)["uid"], (name, split)
