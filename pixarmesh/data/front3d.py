@@ -26,6 +26,7 @@ import numpy as np
 from pixarmesh.data.schema import (
     ANNOTATIONS_FILE,
     MASKS_FILE,
+    MAX_INST_ID,
     decode_depth,
     decode_panoptic,
     decode_pred_depth,
@@ -87,6 +88,16 @@ def _array(value, shape: tuple, what: str, where: str) -> np.ndarray:
     if not np.isfinite(a).all():
         raise DataError(f"{where}: {what} contains NaN or infinite values")
     return a
+
+
+def _check_inst_ids(ids: list[int], where: str) -> None:
+    """`DataError` unless the instance ids of an image are distinct and in 1..MAX_INST_ID (panoptic instance = id % 1000)."""
+    bad = [i for i in ids if not 1 <= i <= MAX_INST_ID]
+    if bad:
+        raise DataError(f"{where}: inst_id {bad[0]} outside 1..{MAX_INST_ID} (the panoptic instance is id % 1000)")
+    dup = sorted({i for i in ids if ids.count(i) > 1})
+    if dup:
+        raise DataError(f"{where}: inst_id {dup[0]} given to more than one object")
 
 
 def read_ply(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
@@ -238,6 +249,7 @@ class PackedReader:
         objects = [ObjectRecord(int(i), str(m), _array(b, (2, 3), "bounds", where), _array(t, (4, 4), "transform", where))
                    for i, m, b, t in zip(table["inst_ids"][index], table["model_ids"][index],
                                          table["bounds"][index], table["transforms"][index], strict=True)]
+        _check_inst_ids([o.inst_id for o in objects], where)
         if with_meshes:
             obj = ds.select_columns(["objects"]).with_format("numpy")[index]["objects"]
             for o, v, f in zip(objects, obj["vertices"], obj["faces"], strict=True):

@@ -27,7 +27,7 @@ import numpy as np
 __all__ = ["CLASS_NAMES", "OBJECT_CLASSES", "WALL", "FLOOR", "CEILING", "CLASS_IDS", "is_object_class",
            "encode_depth", "decode_depth", "DEPTH_MAX", "DEPTH_STEP", "encode_panoptic", "decode_panoptic",
            "panoptic_id", "encode_pred_depth", "decode_pred_depth", "PRED_DEPTH_MAX", "packed_features",
-           "MASKS_FILE", "ANNOTATIONS_FILE"]
+           "MASKS_FILE", "ANNOTATIONS_FILE", "MAX_INST_ID"]
 
 CLASS_NAMES = {
     1: "cabinet", 2: "bed", 3: "chair", 4: "sofa", 5: "table", 6: "desk", 7: "dresser", 8: "lamp",
@@ -40,6 +40,8 @@ WALL, FLOOR, CEILING = 12, 13, 14
 DEPTH_MAX = 10.0  # metres at v = 0
 DEPTH_STEP = DEPTH_MAX / 255  # metres per uint8 step
 PRED_DEPTH_MAX = 20.0  # metres at v = 65535 in the 16-bit predicted depth
+
+MAX_INST_ID = 999  # object instances are 1..999: panoptic id = class * 1000 + instance
 
 MASKS_FILE = "masks.npz"
 ANNOTATIONS_FILE = "annotations.json"

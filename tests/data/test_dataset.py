@@ -309,6 +309,19 @@ def test_bad_items_are_counted_not_fatal(processed_toy_world, tmp_path):
     assert all(row != 0 for row, _ in ds.items)
 
 
+def test_rows_with_bad_inst_ids_are_skipped_and_counted(processed_toy_world):
+    good = ObjectDataset(_cfg(processed_toy_world), "train")
+    reader = PackedReader(processed_toy_world)
+    ids = reader.object_table("train")["inst_ids"]
+    ids[0] = [ids[0][0]] * len(ids[0])  # every object of row 0 shares one instance
+    ids[1] = [i + 1000 for i in ids[1]]  # row 1 stores panoptic ids, not instances
+    ds = ObjectDataset(_cfg(processed_toy_world), "train", reader=reader)
+    assert ds.skipped["bad image"] == len(ids[0]) + len(ids[1])
+    assert ds.items == [(row, k) for row, k in good.items if row >= 2]
+    inference = ObjectDataset(_cfg(processed_toy_world), "train", targets=False, reader=reader)
+    assert inference.skipped["bad image"] == 2 and {row for row, _ in inference.items} >= {2}
+
+
 def test_pickles_small_and_equal_for_loader_workers(processed_toy_world):
     import pickle
 

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pyarrow as pa
+import pytest
 
-from pixarmesh.data.front3d import PackedReader
+from pixarmesh.data.front3d import DataError, PackedReader
 
 
 def test_object_table_reads_chunked_splits_without_copying_the_meshes(toy_world):
@@ -45,3 +46,18 @@ def test_parquet_split_names_from_shards_folders_and_stems(toy_world, tmp_path):
         assert pq.splits == ["test", "train", "val"], name
         for split in pq.splits:
             assert pq.object_table(split)["uid"] == reader.object_table(split)["uid"], (name, split)
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda ids: [ids[0]] * len(ids), "given to more than one object"),
+    (lambda ids: [i + 1000 for i in ids], "outside 1..999"),  # full panoptic ids instead of instances
+    (lambda ids: [0] + ids[1:], "outside 1..999"),
+])
+def test_bad_inst_ids_name_the_row(toy_world, edit, message):
+    reader = PackedReader(toy_world)
+    ids = reader.object_table("train")["inst_ids"]
+    row = next(r for r in range(len(ids)) if len(ids[r]) >= 2)
+    reader.record("train", row)  # fine before the edit
+    ids[row] = edit(ids[row])
+    with pytest.raises(DataError, match=rf"\[train\] row {row}: inst_id .*{message}"):
+        reader.record("train", row)
