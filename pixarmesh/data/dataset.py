@@ -175,7 +175,7 @@ class ObjectDataset:
         for row in range(len(table["uid"])):
             try:
                 rec = self.reader.record(self.split, row)
-                depth = self._depth(rec)
+                depth = self.depth_of(rec)
                 masks = self._row_masks(rec)
             except DataError:
                 self.skipped["bad image"] += len(table["inst_ids"][row])
@@ -205,8 +205,8 @@ class ObjectDataset:
         for row in range(len(table["uid"])):
             try:
                 rec = self.reader.record(self.split, row)
-                depth = self._depth(rec)
-                masks = self._inference_masks(rec)
+                depth = self.depth_of(rec)
+                masks = self.inference_masks(rec)
             except DataError:
                 self.skipped["bad image"] += 1
                 continue
@@ -218,24 +218,31 @@ class ObjectDataset:
                 self.items.append((row, k))
         self._lengths = np.ones(len(self.items), np.int64)  # just <bos>
 
-    def _inference_masks(self, rec: ImageRecord) -> dict[int, np.ndarray]:
+    def inference_masks(self, rec: ImageRecord) -> dict[int, np.ndarray]:
         """Object key -> mask without GT matching: predicted mask index, or GT object position."""
         if self.data.masks == "pred":
-            pm = self.reader.pred_masks(rec.uid)
-            return {int(o["index"]): pm.masks[int(o["index"])] for o in pm.objects}
+            pm = self.reader.pred_masks(rec.uid, rec.image.shape[:2])
+            return {o["index"]: pm.masks[o["index"]] for o in pm.objects}
         return {k: rec.object_mask(o.inst_id) for k, o in enumerate(rec.objects)}
+
+    def inference_class(self, rec: ImageRecord, k: int) -> int:
+        """The class of inference object key `k`: its predicted mask's annotation, or the GT object's panoptic class."""
+        if self.data.masks == "pred":
+            return next(o for o in self.reader.pred_masks(rec.uid).objects if o["index"] == k)["class_id"]
+        return rec.object_class(rec.objects[k].inst_id)
 
     def _row_masks(self, rec: ImageRecord) -> dict[int, np.ndarray]:
         """inst_id -> object mask (H, W) bool of an image: GT, or the matched predicted masks."""
         gt = {o.inst_id: rec.object_mask(o.inst_id) for o in rec.objects}
         if self.data.masks == "gt":
             return gt
-        pm = self.reader.pred_masks(rec.uid)
+        pm = self.reader.pred_masks(rec.uid, rec.image.shape[:2])
         match = match_pred_masks(pm.masks, gt)
         return {inst: pm.masks[k] for inst, k in match.items()}
 
-    def _depth(self, rec: ImageRecord) -> np.ndarray:
-        return rec.depth if self.data.depth == "gt" else self.reader.pred_depth(rec.uid)
+    def depth_of(self, rec: ImageRecord) -> np.ndarray:
+        """(H, W) float32 metres, NaN invalid: the record's GT depth or its predicted depth (data.depth)."""
+        return rec.depth if self.data.depth == "gt" else self.reader.pred_depth(rec.uid, rec.image.shape[:2])
 
     def __getstate__(self) -> dict:
         """Pickled for data-loader workers without the per-image caches (megabytes each)."""
@@ -273,7 +280,7 @@ class ObjectDataset:
             return self._images[key]
         rng = np.random.default_rng([self.seed, self.epoch, row, 0])
         rec = self.reader.record(self.split, row)
-        depth = np.array(self._depth(rec), np.float32)
+        depth = np.array(self.depth_of(rec), np.float32)
         observed = depth  # normals come from the depth before jitter (jitter moves points, not surfaces)
         if self.augment and self.data.depth_jitter > 0:
             depth = jitter_depth(depth, self.data.depth_jitter, rng)
@@ -311,7 +318,7 @@ class ObjectDataset:
         pix = np.stack(np.divmod(pick, w), axis=1)  # (M, 2) (row, col)
         pred = None
         if not self.targets:
-            pred = self._inference_masks(rec)
+            pred = self.inference_masks(rec)
         elif self.data.masks == "pred":
             pred = self._row_masks(rec)
         state = _ImageState(rec, st, planes, valid, normals, None, uv_for_grid_sample(pix, h, w), pred)
@@ -360,9 +367,9 @@ class ObjectDataset:
         out = {"corners": np.full((8, 3), np.nan, np.float32), "num_faces": 0,
                "tokens": np.array([self.tok.bos_id], np.int64), "types": np.array([TokenType.BOS], np.int8)}
         if self.data.masks == "pred":
-            ann = next(o for o in self.reader.pred_masks(rec.uid).objects if int(o["index"]) == k)
-            return {**out, "inst_id": -1, "class_id": int(ann.get("class_id", 0)), "model_id": "",
-                    "pred_index": k, "score": float(ann.get("score", 1.0))}
+            ann = next(o for o in self.reader.pred_masks(rec.uid).objects if o["index"] == k)
+            return {**out, "inst_id": -1, "class_id": ann["class_id"], "model_id": "", "pred_index": k,
+                    "score": ann["score"]}
         ob = rec.objects[k]
         return {**out, "inst_id": ob.inst_id, "class_id": rec.object_class(ob.inst_id), "model_id": ob.model_id}
 

@@ -9,7 +9,9 @@ or such a folder directly, and gives per split:
 - `object_table(split)`: the small per-object columns of every row, read through pyarrow without
   touching the heavy mesh columns;
 - `eval_subset(name)`: the image ids of `meta/test_obj.jsonl` / `meta/test_scene.jsonl`;
-- `pred_depth(uid)` and `pred_masks(uid)`: the predicted inputs under `root/pred/`.
+- `pred_depth(uid, size)` and `pred_masks(uid, size)`: the predicted inputs under `root/pred/`
+  (masks (K, H, W) or (K, 1, H, W); a mask's class from an integer `class_id`, else a class name in
+  `class_id` or `label`, Grounded-SAM's score suffix "chair(0.89)" allowed).
 
 Every problem with a file raises `DataError` naming the file and what is wrong.
 """
@@ -25,11 +27,13 @@ import numpy as np
 
 from pixarmesh.data.schema import (
     ANNOTATIONS_FILE,
+    CLASS_IDS,
     MASKS_FILE,
     MAX_INST_ID,
     decode_depth,
     decode_panoptic,
     decode_pred_depth,
+    is_object_class,
 )
 
 __all__ = ["PackedReader", "ImageRecord", "ObjectRecord", "DataError", "PredMasks", "read_ply"]
@@ -78,7 +82,42 @@ class ImageRecord:
 @dataclass
 class PredMasks:
     masks: np.ndarray  # (K, H, W) bool
-    objects: list[dict]  # annotations (index, label, class_id, score, box)
+    objects: list[dict]  # annotations (index, label, class_id, score, box); class_id an int 1..11, score a float
+
+
+_SCORE_SUFFIX = re.compile(r"\(\s*(?P<score>[0-9.eE+-]+)\s*\)\s*$")  # Grounded-SAM's "chair(0.89)"
+
+
+def _annotation_class(o: dict, where: str) -> tuple[int, float | None]:
+    """(furniture class 1..11, the label's score suffix or None) of a predicted-mask annotation."""
+    cid, label, suffix = o.get("class_id"), o.get("label"), None
+    if isinstance(cid, str) and cid.strip().isdigit():
+        cid = int(cid)
+    if isinstance(cid, (int, float)) and not isinstance(cid, bool) and float(cid).is_integer():
+        c = int(cid)
+    else:
+        name = cid if isinstance(cid, str) else label
+        if not isinstance(name, str):
+            raise DataError(f"{where}: annotation {o.get('index')} has neither a class_id nor a label")
+        m = _SCORE_SUFFIX.search(name)
+        key = name[:m.start()] if m else name
+        if m:
+            try:
+                suffix = float(m["score"])
+            except ValueError:
+                suffix = None
+        c = CLASS_IDS.get(key.strip().lower(), 0)
+        if not c:
+            raise DataError(f"{where}: annotation {o.get('index')} has the unknown class label {name!r} "
+                            f"(known: {', '.join(CLASS_IDS)})")
+    if not is_object_class(c):
+        raise DataError(f"{where}: annotation {o.get('index')} has class {c}, not a furniture class (1..11)")
+    return c, suffix
+
+
+def _check_size(have: tuple, want: tuple | None, what: str, where) -> None:
+    if want is not None and tuple(have) != tuple(want):
+        raise DataError(f"{where}: {what} is {have[0]}x{have[1]} (H x W) but the image is {want[0]}x{want[1]}")
 
 
 def _array(value, shape: tuple, what: str, where: str) -> np.ndarray:
@@ -304,8 +343,11 @@ class PackedReader:
                 raise DataError(f"{path}:{n}: bad subset line ({e})") from e
         return out
 
-    def pred_depth(self, uid: str) -> np.ndarray:
-        """(H, W) float32 metres from `pred/depth/{uid}.png` (16-bit, v / 65535 * 20; 0 -> NaN)."""
+    def pred_depth(self, uid: str, size: tuple[int, int] | None = None) -> np.ndarray:
+        """(H, W) float32 metres from `pred/depth/{uid}.png` (16-bit, v / 65535 * 20; 0 -> NaN).
+
+        With `size` = the image's (H, W), a depth map of another size is a `DataError`.
+        """
         import cv2
 
         path = self.root / "pred" / "depth" / f"{uid}.png"
@@ -314,10 +356,14 @@ class PackedReader:
         v = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
         if v is None or v.ndim != 2 or v.dtype != np.uint16:
             raise DataError(f"{path}: expected a 16-bit single-channel PNG")
+        _check_size(v.shape, size, "the predicted depth", path)
         return decode_pred_depth(v)
 
-    def pred_masks(self, uid: str) -> PredMasks:
-        """Predicted masks and their annotations from `pred/masks/{uid}/`."""
+    def pred_masks(self, uid: str, size: tuple[int, int] | None = None) -> PredMasks:
+        """Predicted masks and their annotations from `pred/masks/{uid}/` (see the module docstring).
+
+        With `size` = the image's (H, W), masks of another size are a `DataError`.
+        """
         folder = self.root / "pred" / "masks" / uid
         mpath, apath = folder / MASKS_FILE, folder / ANNOTATIONS_FILE
         for p in (mpath, apath):
@@ -328,14 +374,25 @@ class PackedReader:
                 masks = np.asarray(z["masks"]).astype(bool)
         except Exception as e:
             raise DataError(f"{mpath}: cannot read masks ({e})") from e
+        if masks.ndim == 4 and masks.shape[1] == 1:  # (K, 1, H, W) as SAM returns them
+            masks = masks[:, 0]
         if masks.ndim != 3:
-            raise DataError(f"{mpath}: masks must be (K, H, W), got shape {masks.shape}")
+            raise DataError(f"{mpath}: masks must be (K, H, W) or (K, 1, H, W), got shape {masks.shape}")
+        _check_size(masks.shape[1:], size, "each mask", mpath)
         try:
             ann = json.loads(apath.read_text())
-            objects = list(ann["objects"])
-        except (json.JSONDecodeError, KeyError, TypeError) as e:
+            objects = [dict(o) for o in ann["objects"]]
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
             raise DataError(f"{apath}: bad annotations ({e})") from e
         for o in objects:
-            if not 0 <= int(o.get("index", -1)) < len(masks):
+            try:
+                index = int(o.get("index", -1))
+                score = None if o.get("score") is None else float(o["score"])
+            except (TypeError, ValueError) as e:
+                raise DataError(f"{apath}: bad annotation {o.get('index')!r} ({e})") from e
+            if not 0 <= index < len(masks):
                 raise DataError(f"{apath}: annotation index {o.get('index')} out of range for {len(masks)} masks")
+            o["index"] = index
+            o["class_id"], suffix = _annotation_class(o, str(apath))
+            o["score"] = score if score is not None else suffix if suffix is not None else 1.0
         return PredMasks(masks, objects)

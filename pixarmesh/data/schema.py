@@ -17,7 +17,9 @@ Predicted inputs (the formats of Depth Pro and Grounded-SAM outputs as the pipel
   "objects": [{"index": k, "label": name, "class_id": int, "score": float,
   "box": [x0, y0, x1, y1]}, ...]}`` where `index` is the mask's position in `masks` and `box` is the
   inclusive pixel box (x = column, y = row). The toy world adds `"source_inst_ids"` (the GT instances a
-  mask came from); readers ignore unknown keys.
+  mask came from); readers ignore unknown keys. The reader also takes `masks` (K, 1, H, W) as SAM returns
+  them, and a class given by name (`class_id` or `label`, Grounded-SAM's "chair(0.89)" included;
+  names from `CLASS_NAMES`, the suffix's score standing in for a missing `score`).
 """
 
 from __future__ import annotations

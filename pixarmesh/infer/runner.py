@@ -86,14 +86,6 @@ def read_subset(path: str | Path, root: str | Path | None = None) -> list[str]:
     return ids
 
 
-def _object_keys(ds: ObjectDataset, rec: ImageRecord) -> dict[int, np.ndarray]:
-    """Object key -> mask of every object of the image (before the dataset's too-few-points filter)."""
-    if ds.data.masks == "pred":
-        pm = ds.reader.pred_masks(rec.uid)
-        return {int(o["index"]): pm.masks[int(o["index"])] for o in pm.objects}
-    return {k: rec.object_mask(o.inst_id) for k, o in enumerate(rec.objects)}
-
-
 def _gt_positions(ds: ObjectDataset, rec: ImageRecord, masks: dict[int, np.ndarray]) -> dict[int, int | None]:
     """Object key -> position in `rec.objects` of the GT object it stands for (None: no match)."""
     if ds.data.masks == "gt":
@@ -173,8 +165,8 @@ def _predict_image(predictor, ds: ObjectDataset, row: int, items: list[tuple[int
     """
     t0 = time.perf_counter()
     rec = ds.reader.record(split, row)
-    depth = rec.depth if ds.data.depth == "gt" else ds.reader.pred_depth(rec.uid)
-    masks = _object_keys(ds, rec)
+    depth = ds.depth_of(rec)
+    masks = ds.inference_masks(rec)  # every object of the image, before the dataset's too-few-points filter
     samples = [ds[i] for i, _ in items]
     keys = [k for _, k in items]
     st = _normalization(ds, samples, rec, depth)
@@ -183,8 +175,7 @@ def _predict_image(predictor, ds: ObjectDataset, row: int, items: list[tuple[int
                      getattr(predictor, "needs_face_counts", False)) for k in keys]
     placed = predictor.predict(samples, keys, truths, ImageContext(rec, depth, masks, st))
     for k in sorted(set(masks) - set(keys)):  # objects the data layer made no sample of
-        cid = int(rec.object_class(rec.objects[k].inst_id)) if ds.data.masks == "gt" else int(
-            next(o for o in ds.reader.pred_masks(rec.uid).objects if int(o["index"]) == k).get("class_id", 0))
+        cid = int(ds.inference_class(rec, k))
         pos = positions.get(k)
         placed.append(PlacedObject(k, None if pos is None else rec.objects[pos].inst_id, cid,
                                    f"too few valid points (< data.min_object_points = {ds.data.min_object_points})"))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import shutil
 
 import numpy as np
 import pytest
@@ -291,8 +292,6 @@ def test_inference_samples_one_per_predicted_mask(processed_toy_world):
 
 
 def test_bad_items_are_counted_not_fatal(processed_toy_world, tmp_path):
-    import shutil
-
     root = tmp_path / "world"
     shutil.copytree(processed_toy_world, root)
     reader = PackedReader(root)
@@ -320,6 +319,25 @@ def test_rows_with_bad_inst_ids_are_skipped_and_counted(processed_toy_world):
     assert ds.items == [(row, k) for row, k in good.items if row >= 2]
     inference = ObjectDataset(_cfg(processed_toy_world), "train", targets=False, reader=reader)
     assert inference.skipped["bad image"] == 2 and {row for row, _ in inference.items} >= {2}
+
+
+def test_predicted_inputs_of_another_size_skip_the_image(toy_world, tmp_path):
+    import cv2
+
+    root = tmp_path / "root"
+    root.mkdir()
+    (root / "packed").symlink_to(toy_world / "packed")
+    shutil.copytree(toy_world / "pred", root / "pred")
+    cfg = _cfg(root, depth="pred", masks="pred")
+    good = ObjectDataset(cfg, "train", targets=False)
+    uid = good.reader.object_table("train")["uid"][0]
+    path = root / "pred" / "depth" / f"{uid}.png"
+    cv2.imwrite(str(path), cv2.imread(str(path), cv2.IMREAD_UNCHANGED)[::2, ::2])  # half size
+    for targets in (False, True):
+        ds = ObjectDataset(cfg, "train", targets=targets)
+        assert ds.skipped["bad image"] == (1 if not targets else len(ds.reader.object_table("train")["inst_ids"][0]))
+    ds = ObjectDataset(cfg, "train", targets=False)
+    assert ds.items == [(row, k) for row, k in good.items if row != 0]
 
 
 def test_pickles_small_and_equal_for_loader_workers(processed_toy_world):

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pyarrow as pa
 import pytest
 
 from pixarmesh.data.front3d import DataError, PackedReader
+from pixarmesh.data.schema import ANNOTATIONS_FILE, MASKS_FILE
 
 
 def test_object_table_reads_chunked_splits_without_copying_the_meshes(toy_world):
@@ -61,3 +64,74 @@ def test_bad_inst_ids_name_the_row(toy_world, edit, message):
     ids[row] = edit(ids[row])
     with pytest.raises(DataError, match=rf"\[train\] row {row}: inst_id .*{message}"):
         reader.record("train", row)
+
+
+def _pred_root(toy_world, tmp_path):
+    """A writable dataset root: the toy world's packed rows (linked) and a copy of its predicted inputs."""
+    import shutil
+
+    root = tmp_path / "root"
+    root.mkdir()
+    (root / "packed").symlink_to(toy_world / "packed")
+    shutil.copytree(toy_world / "pred", root / "pred")
+    reader = PackedReader(root)
+    return reader, reader.object_table("test")["uid"][0]
+
+
+def _rewrite(reader, uid, edit=None, masks=None):
+    folder = reader.root / "pred" / "masks" / uid
+    ann = json.loads((folder / ANNOTATIONS_FILE).read_text())
+    if edit is not None:
+        ann["objects"] = [edit(dict(o)) for o in ann["objects"]]
+    (folder / ANNOTATIONS_FILE).write_text(json.dumps(ann))
+    if masks is not None:
+        np.savez(folder / MASKS_FILE, masks=masks)
+
+
+@pytest.mark.parametrize("edit", [
+    lambda o: {k: v for k, v in o.items() if k != "class_id"},  # label only
+    lambda o: {**{k: v for k, v in o.items() if k not in ("class_id", "score")}, "label": f"{o['label']}(0.25)"},
+    lambda o: {**o, "class_id": o["label"].upper()},  # the class given by name
+    lambda o: {**o, "class_id": str(o["class_id"])},  # a number as a string
+])
+def test_predicted_mask_classes_by_label_or_name(toy_world, tmp_path, edit):
+    reader, uid = _pred_root(toy_world, tmp_path)
+    before = reader.pred_masks(uid).objects
+    _rewrite(reader, uid, edit)
+    after = reader.pred_masks(uid).objects
+    assert [o["class_id"] for o in after] == [o["class_id"] for o in before] and len(after) >= 1
+    scores = [o["score"] for o in after]
+    assert scores == [0.25] * len(after) if "(0.25)" in after[0]["label"] else scores == [o["score"] for o in before]
+
+
+def test_unknown_predicted_label_names_the_file_and_label(toy_world, tmp_path):
+    reader, uid = _pred_root(toy_world, tmp_path)
+    _rewrite(reader, uid, lambda o: {**{k: v for k, v in o.items() if k != "class_id"}, "label": "armchair(0.9)"})
+    with pytest.raises(DataError, match=rf"{uid}/annotations\.json: annotation 0 has the unknown class label "
+                                        r"'armchair\(0\.9\)'"):
+        reader.pred_masks(uid)
+    _rewrite(reader, uid, lambda o: {k: v for k, v in o.items() if k not in ("class_id", "label")})
+    with pytest.raises(DataError, match="neither a class_id nor a label"):
+        reader.pred_masks(uid)
+
+
+def test_sam_shaped_masks_read_like_stacked_masks(toy_world, tmp_path):
+    reader, uid = _pred_root(toy_world, tmp_path)
+    masks = reader.pred_masks(uid).masks  # (K, H, W)
+    _rewrite(reader, uid, masks=masks[:, None])  # (K, 1, H, W)
+    np.testing.assert_array_equal(reader.pred_masks(uid).masks, masks)
+
+
+def test_predicted_inputs_of_another_size_name_both_sizes(toy_world, tmp_path):
+    import cv2
+
+    reader, uid = _pred_root(toy_world, tmp_path)
+    h, w = reader.record("test", 0).image.shape[:2]
+    assert reader.pred_masks(uid, (h, w)).masks.shape[1:] == reader.pred_depth(uid, (h, w)).shape == (h, w)
+    _rewrite(reader, uid, masks=reader.pred_masks(uid).masks[:, ::2, ::2])
+    with pytest.raises(DataError, match=rf"masks\.npz: each mask is {(h + 1) // 2}x{(w + 1) // 2} .* image is {h}x{w}"):
+        reader.pred_masks(uid, (h, w))
+    path = reader.root / "pred" / "depth" / f"{uid}.png"
+    cv2.imwrite(str(path), cv2.imread(str(path), cv2.IMREAD_UNCHANGED)[:h // 2])
+    with pytest.raises(DataError, match=rf"{uid}\.png: the predicted depth is {h // 2}x{w} .* image is {h}x{w}"):
+        reader.pred_depth(uid, (h, w))
