@@ -17,8 +17,9 @@ The scene normalization comes from the observed depth points only. Randomness: p
 `default_rng([seed, epoch, row, 0])` (depth jitter, yaw, bound, shift, scene points, so objects of one
 image share one scene) and per sample `default_rng([seed, epoch, index, 1])` (object points): a resumed
 run sees the same samples. Objects that cannot make a sample (too few valid points, no processed
-mesh, a sequence longer than model.max_seq_len, no matching predicted mask) are dropped when the index
-is built and counted in `skipped`.
+mesh, a sequence longer than model.max_seq_len, no matching predicted mask, a mirrored local -> world
+transform: the box target is a rotation and scale of the canonical box, which cannot reflect) are
+dropped when the index is built and counted in `skipped`; so are the objects of an unreadable image.
 
 With `targets=False` (inference) there is one sample per predicted mask (data.masks = "pred", no GT
 matching: `inst_id` -1, plus `pred_index` and `score`) or per GT object; no processed meshes are
@@ -181,6 +182,9 @@ class ObjectDataset:
                 self.skipped["bad image"] += len(table["inst_ids"][row])
                 continue
             for k, (inst, model) in enumerate(zip(table["inst_ids"][row], table["model_ids"][row], strict=True)):
+                if np.linalg.det(rec.objects[k].transform[:3, :3]) < 0:
+                    self.skipped["mirrored transform"] += 1
+                    continue
                 mesh = self._mesh(model)
                 if mesh is None:
                     self.skipped["no processed mesh"] += 1

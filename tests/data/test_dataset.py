@@ -340,6 +340,17 @@ def test_predicted_inputs_of_another_size_skip_the_image(toy_world, tmp_path):
     assert ds.items == [(row, k) for row, k in good.items if row != 0]
 
 
+def test_mirrored_objects_are_skipped_and_counted(processed_toy_world):
+    good = ObjectDataset(_cfg(processed_toy_world), "train")
+    reader = PackedReader(processed_toy_world)
+    row, k = good.items[0]
+    t = np.asarray(reader.object_table("train")["transforms"][row][k])
+    reader.object_table("train")["transforms"][row][k] = (t @ np.diag([-1.0, 1, 1, 1])).tolist()  # det < 0
+    ds = ObjectDataset(_cfg(processed_toy_world), "train", reader=reader)
+    assert ds.skipped["mirrored transform"] == 1
+    assert ds.items == good.items[1:]
+
+
 def test_pickles_small_and_equal_for_loader_workers(processed_toy_world):
     import pickle
 
