@@ -22,8 +22,9 @@ transform: the box target is a rotation and scale of the canonical box, which ca
 dropped when the index is built and counted in `skipped`; so are the objects of an unreadable image.
 
 With `targets=False` (inference) there is one sample per predicted mask (data.masks = "pred", no GT
-matching: `inst_id` -1, plus `pred_index` and `score`) or per GT object; no processed meshes are
-needed, `tokens` is just `<bos>` and `corners` are NaN.
+matching: `inst_id` -1, plus `pred_index` and `score`) or per visible GT object (one with pixels of a
+furniture class, the rule evaluation uses; the others are counted as "not visible", per row in
+`not_visible`); no processed meshes are needed, `tokens` is just `<bos>` and `corners` are NaN.
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ import numpy as np
 from pixarmesh.data.augment import SceneTransform, jitter_depth, transform_from_extent
 from pixarmesh.data.front3d import DataError, ImageRecord, PackedReader, read_ply
 from pixarmesh.data.sampling import depth_normals, draw, erode3x3, normal_scales, smooth_depth
+from pixarmesh.data.schema import is_object_class
 from pixarmesh.geometry.boxes import aabb_corners, rotation_y, transform_points
 from pixarmesh.geometry.camera import gravity_from_camera, pixel_rays, uv_for_grid_sample
 from pixarmesh.tokenizers import has_default_settings, tokenizer_from_config
@@ -147,6 +149,7 @@ class ObjectDataset:
         self._ray_cache: dict = {}
         self._cache_images = cache_images
         self.skipped: Counter = Counter()
+        self.not_visible: Counter = Counter()  # row -> GT objects without a visible pixel (inference, GT masks)
         self.items: list[tuple[int, int]] = []  # (row, object position in the row | predicted mask index)
         self._build_index() if targets else self._build_inference_index()
 
@@ -214,6 +217,9 @@ class ObjectDataset:
             except DataError:
                 self.skipped["bad image"] += 1
                 continue
+            if self.data.masks == "gt" and len(masks) < len(rec.objects):
+                self.not_visible[row] = len(rec.objects) - len(masks)
+                self.skipped["not visible"] += self.not_visible[row]
             valid = np.isfinite(depth) & (depth > 0)
             for k, m in masks.items():
                 if int((erode3x3(m) & valid).sum()) < self.data.min_object_points:
@@ -223,11 +229,16 @@ class ObjectDataset:
         self._lengths = np.ones(len(self.items), np.int64)  # just <bos>
 
     def inference_masks(self, rec: ImageRecord) -> dict[int, np.ndarray]:
-        """Object key -> mask without GT matching: predicted mask index, or GT object position."""
+        """Object key -> mask without GT matching: predicted mask index, or the position of a visible GT object.
+
+        A GT object is visible when its pixels have a furniture class (`is_object_class(rec.object_class(..))`,
+        the rule evaluation scores by): objects listed but not in view are left out, not failed.
+        """
         if self.data.masks == "pred":
             pm = self.reader.pred_masks(rec.uid, rec.image.shape[:2])
             return {o["index"]: pm.masks[o["index"]] for o in pm.objects}
-        return {k: rec.object_mask(o.inst_id) for k, o in enumerate(rec.objects)}
+        return {k: rec.object_mask(o.inst_id) for k, o in enumerate(rec.objects)
+                if is_object_class(rec.object_class(o.inst_id))}
 
     def inference_class(self, rec: ImageRecord, k: int) -> int:
         """The class of inference object key `k`: its predicted mask's annotation, or the GT object's panoptic class."""

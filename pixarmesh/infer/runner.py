@@ -15,7 +15,9 @@ the baseline: per-object boxes), then
     out/{uid}/prediction.json                   written last (its presence marks the image done)
 
 An object the data layer could not make a sample of (too few observed points) and an object the
-predictor failed on are both recorded as failed with the reason; an image that cannot be read is
+predictor failed on are both recorded as failed with the reason; a GT object that is not visible at
+all (GT masks: no pixel of a furniture class, which evaluation ignores too) is left out of the
+image's objects and counted as `not_visible`; an image that cannot be read is
 counted in `summary.json` with its reason and skipped. `summary.json` covers every image of the run
 (done now or found done): images done / skipped / failed, objects ok / failed by reason, coverage,
 seconds per image (reconstruction only, file writing excluded), faces and vertices per scene.
@@ -198,8 +200,8 @@ def _mean(x: list) -> float | None:
     return float(np.mean(x)) if x else None
 
 
-def summarize(preds: list[ImagePrediction], counts: dict, image_failures: dict) -> dict:
-    """The run summary over finished predictions (see the module docstring)."""
+def summarize(preds: list[ImagePrediction], counts: dict, image_failures: dict, not_visible: int = 0) -> dict:
+    """The run summary over finished predictions (see the module docstring); `not_visible`: their objects left out."""
     ok = sum(o.status == "ok" for p in preds for o in p.objects)
     total = sum(len(p.objects) for p in preds)
     reasons = Counter(reason_of(o.error) for p in preds for o in p.objects if o.status == "failed")
@@ -207,7 +209,8 @@ def summarize(preds: list[ImagePrediction], counts: dict, image_failures: dict) 
     verts = [sum(o.vertices for o in p.objects if o.status == "ok") for p in preds]
     return {
         "images": {**counts, "failed_reasons": dict(image_failures)},
-        "objects": {"total": total, "ok": ok, "failed": total - ok, "failed_reasons": dict(reasons)},
+        "objects": {"total": total, "ok": ok, "failed": total - ok, "failed_reasons": dict(reasons),
+                    "not_visible": int(not_visible)},
         "coverage": ok / total if total else None,
         "seconds_per_image": _mean([p.seconds for p in preds]),
         "faces_per_scene": _mean(faces), "vertices_per_scene": _mean(verts),
@@ -267,6 +270,7 @@ def run_inference(predictor, cfg, split: str, out: str | Path, subset: list[str]
     counts = {"selected": 0, "done": 0, "skipped": 0, "failed": 0}
     failures: Counter = Counter()
     preds = []
+    not_visible = 0
     for row, uid in enumerate(uids):
         if wanted is not None and uid not in wanted:
             continue
@@ -275,6 +279,7 @@ def run_inference(predictor, cfg, split: str, out: str | Path, subset: list[str]
         if uid in finished:
             preds.append(finished[uid])
             counts["skipped"] += 1
+            not_visible += ds.not_visible[row]
             continue
         try:
             pred = _predict_image(predictor, ds, row, by_row.get(row, []), split, inputs, folder)
@@ -286,11 +291,12 @@ def run_inference(predictor, cfg, split: str, out: str | Path, subset: list[str]
             continue
         counts["done"] += 1
         preds.append(pred)
+        not_visible += ds.not_visible[row]
     if wanted is not None:
         missing = wanted - set(uids)
         counts["not_in_split"] = len(missing)
     summary = {"method": predictor.name, "checkpoint": str(predictor.checkpoint), "split": split, "inputs": inputs,
                "grow_boxes": getattr(predictor, "grow_boxes", None), "settings": getattr(predictor, "settings", None),
-               **summarize(preds, counts, failures)}
+               **summarize(preds, counts, failures, not_visible)}
     atomic_write_text(out / SUMMARY_FILE, json.dumps(summary, indent=1))
     return summary

@@ -170,3 +170,36 @@ def test_a_rerun_with_other_settings_into_the_same_folder_is_refused(baseline_ru
     assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
     again = baseline(str(root), str(target))
     assert again["images"]["done"] == 0 and again["images"]["skipped"] == again["images"]["selected"]
+
+
+def test_objects_not_in_view_are_left_out_not_failed(baseline_run, tmp_path):
+    """A listed object without a pixel (eval ignores it) is counted as not visible, not failed for too few points."""
+    import datasets
+
+    from pixarmesh.data.dataset import ObjectDataset
+    from pixarmesh.infer.loading import inference_config
+
+    root, out, _ = baseline_run
+    world = tmp_path / "world"
+    shutil.copytree(root, world, ignore=shutil.ignore_patterns("packed"))
+    reader = PackedReader(root)
+
+    def hidden_copy(row, index):  # row 0 lists a copy of its first object as instance 999, which no pixel has
+        if index == 0:
+            row["objects"] = {k: v + [v[0]] for k, v in row["objects"].items()}
+            row["objects"]["inst_ids"][-1] = 999
+        return row
+
+    splits = {s: reader.split(s) for s in reader.splits}
+    splits["test"] = splits["test"].map(hidden_copy, with_indices=True)
+    datasets.DatasetDict(splits).save_to_disk(str(world / "packed"))
+    uid = reader.object_table("test")["uid"][0]
+    assert 999 in PackedReader(world).object_table("test")["inst_ids"][0]
+    ds = ObjectDataset(inference_config(None, world, "gt", "gt"), "test", targets=False)
+    assert ds.skipped["not visible"] == 1 and ds.not_visible[0] == 1
+    summary = baseline(str(world), str(tmp_path / "pred"))
+    full = read_prediction(out / uid)
+    pred = read_prediction(tmp_path / "pred" / uid)
+    assert [o.inst_id for o in pred.objects] == [o.inst_id for o in full.objects]  # no entry for 999
+    assert summary["objects"]["not_visible"] == 1
+    assert summary["objects"]["failed_reasons"] == json.loads((out / "summary.json").read_text())["objects"]["failed_reasons"]
