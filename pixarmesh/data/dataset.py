@@ -68,7 +68,8 @@ def load_processed(folder: Path, model_id: str) -> ProcessedMesh:
     """The preprocessing output `folder/{model_id}.ply` + `.json`, or `DataError` naming the file."""
     ply, js = folder / f"{model_id}.ply", folder / f"{model_id}.json"
     if not js.is_file():
-        raise DataError(f"{js}: processed mesh record not found")
+        raise DataError(f"{js}: processed mesh record not found (outputs are named after the input file's stem; "
+                        f"for 3D-FUTURE's <model_id>/raw_model.obj preprocess with --name-from parent)")
     try:
         rec = json.loads(js.read_text())
         centre = np.asarray(rec["centre"], np.float64).reshape(3)

@@ -2,7 +2,10 @@
 
 For an input `ROOT/<rel>/<stem>.<ext>` the run writes `OUT/<rel>/<stem>.ply` (chosen mesh, canonical
 frame) and then `OUT/<rel>/<stem>.json` (its record); a mesh rejected by `max_tokens` gets only
-`OUT/<rel>/<stem>.rejected.json`. A mesh with either JSON is finished and skipped on a rerun. A bad
+`OUT/<rel>/<stem>.rejected.json`. With `name_from="parent"` an output is named after the input's folder
+instead: `ROOT/<rel>/<name>/<file>.<ext>` -> `OUT/<rel>/<name>.ply`, so 3D-FUTURE's
+`<model_id>/raw_model.obj` becomes `OUT/<model_id>.ply`, the name the dataset looks up (give such a
+folder as a list of its `raw_model.obj` files: its `normalized_model.obj` would claim the same name). A mesh with either JSON is finished and skipped on a rerun. A bad
 input (unreadable, empty, non-finite, no faces, or a crash while processing it) is logged and counted
 in `OUT/summary.json` and writes nothing, so a rerun tries it again. All files are written atomically.
 """
@@ -24,9 +27,10 @@ import numpy as np
 from pixarmesh.io import atomic_write_text
 from pixarmesh.preprocess.mesh_io import MESH_SUFFIXES
 
-__all__ = ["run_preprocess", "discover_inputs", "Job"]
+__all__ = ["run_preprocess", "discover_inputs", "Job", "NAME_FROM"]
 
 log = logging.getLogger("pixarmesh.preprocess")
+NAME_FROM = ("stem", "parent")  # what an output is named after: the input's file stem, or its folder
 
 
 @dataclass(frozen=True)
@@ -65,10 +69,20 @@ def discover_inputs(inputs, out: Path | None = None) -> tuple[Path, list[Path]]:
     return root.resolve(), paths
 
 
-def _jobs(root: Path, paths: list[Path], out: Path) -> tuple[list[Job], list[dict]]:
+def _output_name(root: Path, path: Path, name_from: str) -> Path:
+    """The output path (relative to OUT, without suffix) of the input `path` under `root`."""
+    rel = path.relative_to(root).with_suffix("")
+    if name_from == "stem":
+        return rel
+    if name_from != "parent":
+        raise ValueError(f"name_from must be one of {', '.join(NAME_FROM)}, got {name_from!r}")
+    return rel.parent if rel.parent != Path(".") else Path(path.parent.name)
+
+
+def _jobs(root: Path, paths: list[Path], out: Path, name_from: str = "stem") -> tuple[list[Job], list[dict]]:
     jobs, failures, seen = [], [], {}
     for p in paths:
-        rel = p.relative_to(root).with_suffix("")
+        rel = _output_name(root, p, name_from)
         key = str(rel)
         if key in seen:
             failures.append({"source": str(p), "reason": f"output name {key} already used by {seen[key]}"})
@@ -195,17 +209,19 @@ def _log_outcome(outcome: dict) -> None:
 
 
 def run_preprocess(
-    inputs, out, workers: int = 1, max_tokens: int | None = None, progress: bool = True, **options
+    inputs, out, workers: int = 1, max_tokens: int | None = None, progress: bool = True, name_from: str = "stem",
+    **options
 ) -> dict:
     """Preprocess every mesh of `inputs` (folder, list file or list of paths) into `out`; returns the
-    summary (also written to `out/summary.json`). `options` go to `process_mesh` (qs, targets, tau,
-    tokenizers, hausdorff_samples). Bad inputs are counted, never raised."""
+    summary (also written to `out/summary.json`). `name_from` ("stem" or "parent", see the module
+    docstring) names the outputs; `options` go to `process_mesh` (qs, targets, tau, tokenizers,
+    hausdorff_samples). Bad inputs are counted, never raised."""
     from tqdm import tqdm
 
     start = time.perf_counter()
     out = Path(out)
     root, paths = discover_inputs(inputs, out)
-    jobs, failures = _jobs(root, paths, out)
+    jobs, failures = _jobs(root, paths, out, name_from)
     for f in failures:
         log.warning("skipped input: %s: %s", f["source"], f["reason"])
     options = {**options, "max_tokens": max_tokens}
@@ -223,7 +239,7 @@ def run_preprocess(
         else:
             outcomes += _run_pool(todo, options, workers, bar)
     info = {"input": str(inputs if not isinstance(inputs, (list, tuple)) else root), "out": str(out),
-            "max_tokens": max_tokens, "workers": workers,
+            "max_tokens": max_tokens, "workers": workers, "name_from": name_from,
             "options": {k: (list(v) if isinstance(v, tuple) else v) for k, v in options.items()}}
     summary = _summary(outcomes, failures, skipped, time.perf_counter() - start, info)
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=1))

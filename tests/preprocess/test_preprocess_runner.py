@@ -143,3 +143,31 @@ def test_a_dying_worker_costs_only_its_in_flight_meshes():
     assert len(failed) <= 2  # the crash and at most the one mesh running beside it
     assert all("worker process died" in o["reason"] for o in failed)
     assert all(by_source[n]["status"] == "ok" for n in names[-4:])  # long after the crash: a fresh pool
+
+
+def test_outputs_named_after_the_stem_or_the_parent_folder(tmp_path):
+    """3D-FUTURE ships `<model_id>/raw_model.obj`: `--name-from parent` writes `<model_id>.ply` the dataset finds."""
+    from pixarmesh.data.dataset import load_processed
+    from pixarmesh.data.front3d import DataError
+    from pixarmesh.preprocess.runner import _output_name
+
+    ids = ["0a5ac4f0-chair", "7f3e-table"]
+    for mid in ids:
+        (tmp_path / "fut" / mid).mkdir(parents=True)
+        shutil.copy(sample_mesh_path("cube.obj"), tmp_path / "fut" / mid / "raw_model.obj")
+    light = ["--tokenizers", "", "--qs", "128", "--targets", "800", "--hausdorff-samples", "500", "--no-progress"]
+    for name_from in ("stem", "parent"):
+        out = tmp_path / name_from
+        assert cli.main(["preprocess", str(tmp_path / "fut"), "--out", str(out), "--name-from", name_from, *light]) == 0
+        assert json.loads((out / "summary.json").read_text())["ok"] == 2
+    assert sorted(p.relative_to(tmp_path / "stem").as_posix() for p in (tmp_path / "stem").rglob("*.ply")) == \
+        [f"{mid}/raw_model.ply" for mid in ids]
+    assert sorted(p.name for p in (tmp_path / "parent").glob("*.ply")) == [f"{mid}.ply" for mid in ids]
+    assert load_processed(tmp_path / "parent", ids[0]).scale > 0
+    with pytest.raises(DataError, match=rf"stem/{ids[0]}\.json: processed mesh record not found .*--name-from parent"):
+        load_processed(tmp_path / "stem", ids[0])
+    root = tmp_path / "fut"
+    assert _output_name(root, root / "a" / "b" / "raw_model.obj", "parent").as_posix() == "a/b"
+    assert _output_name(root, root / "cube.obj", "parent").as_posix() == "fut"  # directly under the root: its folder
+    with pytest.raises(ValueError, match="name_from must be one of stem, parent"):
+        _output_name(root, root / "cube.obj", "folder")
