@@ -17,12 +17,14 @@ The scene normalization comes from the observed depth points only. Randomness: p
 `default_rng([seed, epoch, row, 0])` (depth jitter, yaw, bound, shift, scene points, so objects of one
 image share one scene) and per sample `default_rng([seed, epoch, index, 1])` (object points): a resumed
 run sees the same samples. Objects that cannot make a sample (too few valid points, no processed
-mesh, a sequence longer than model.max_seq_len, no matching predicted mask) are dropped when the index
-is built and counted in `skipped`.
+mesh, a sequence longer than model.max_seq_len, no matching predicted mask, a mirrored local -> world
+transform: the box target is a rotation and scale of the canonical box, which cannot reflect) are
+dropped when the index is built and counted in `skipped`; so are the objects of an unreadable image.
 
 With `targets=False` (inference) there is one sample per predicted mask (data.masks = "pred", no GT
-matching: `inst_id` -1, plus `pred_index` and `score`) or per GT object; no processed meshes are
-needed, `tokens` is just `<bos>` and `corners` are NaN.
+matching: `inst_id` -1, plus `pred_index` and `score`) or per visible GT object (one with pixels of a
+furniture class, the rule evaluation uses; the others are counted as "not visible", per row in
+`not_visible`); no processed meshes are needed, `tokens` is just `<bos>` and `corners` are NaN.
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ import numpy as np
 from pixarmesh.data.augment import SceneTransform, jitter_depth, transform_from_extent
 from pixarmesh.data.front3d import DataError, ImageRecord, PackedReader, read_ply
 from pixarmesh.data.sampling import depth_normals, draw, erode3x3, normal_scales, smooth_depth
+from pixarmesh.data.schema import is_object_class
 from pixarmesh.geometry.boxes import aabb_corners, rotation_y, transform_points
 from pixarmesh.geometry.camera import gravity_from_camera, pixel_rays, uv_for_grid_sample
 from pixarmesh.tokenizers import has_default_settings, tokenizer_from_config
@@ -65,7 +68,8 @@ def load_processed(folder: Path, model_id: str) -> ProcessedMesh:
     """The preprocessing output `folder/{model_id}.ply` + `.json`, or `DataError` naming the file."""
     ply, js = folder / f"{model_id}.ply", folder / f"{model_id}.json"
     if not js.is_file():
-        raise DataError(f"{js}: processed mesh record not found")
+        raise DataError(f"{js}: processed mesh record not found (outputs are named after the input file's stem; "
+                        f"for 3D-FUTURE's <model_id>/raw_model.obj preprocess with --name-from parent)")
     try:
         rec = json.loads(js.read_text())
         centre = np.asarray(rec["centre"], np.float64).reshape(3)
@@ -146,6 +150,7 @@ class ObjectDataset:
         self._ray_cache: dict = {}
         self._cache_images = cache_images
         self.skipped: Counter = Counter()
+        self.not_visible: Counter = Counter()  # row -> GT objects without a visible pixel (inference, GT masks)
         self.items: list[tuple[int, int]] = []  # (row, object position in the row | predicted mask index)
         self._build_index() if targets else self._build_inference_index()
 
@@ -175,12 +180,15 @@ class ObjectDataset:
         for row in range(len(table["uid"])):
             try:
                 rec = self.reader.record(self.split, row)
-                depth = self._depth(rec)
+                depth = self.depth_of(rec)
                 masks = self._row_masks(rec)
             except DataError:
                 self.skipped["bad image"] += len(table["inst_ids"][row])
                 continue
             for k, (inst, model) in enumerate(zip(table["inst_ids"][row], table["model_ids"][row], strict=True)):
+                if np.linalg.det(rec.objects[k].transform[:3, :3]) < 0:
+                    self.skipped["mirrored transform"] += 1
+                    continue
                 mesh = self._mesh(model)
                 if mesh is None:
                     self.skipped["no processed mesh"] += 1
@@ -205,11 +213,14 @@ class ObjectDataset:
         for row in range(len(table["uid"])):
             try:
                 rec = self.reader.record(self.split, row)
-                depth = self._depth(rec)
-                masks = self._inference_masks(rec)
+                depth = self.depth_of(rec)
+                masks = self.inference_masks(rec)
             except DataError:
                 self.skipped["bad image"] += 1
                 continue
+            if self.data.masks == "gt" and len(masks) < len(rec.objects):
+                self.not_visible[row] = len(rec.objects) - len(masks)
+                self.skipped["not visible"] += self.not_visible[row]
             valid = np.isfinite(depth) & (depth > 0)
             for k, m in masks.items():
                 if int((erode3x3(m) & valid).sum()) < self.data.min_object_points:
@@ -218,24 +229,36 @@ class ObjectDataset:
                 self.items.append((row, k))
         self._lengths = np.ones(len(self.items), np.int64)  # just <bos>
 
-    def _inference_masks(self, rec: ImageRecord) -> dict[int, np.ndarray]:
-        """Object key -> mask without GT matching: predicted mask index, or GT object position."""
+    def inference_masks(self, rec: ImageRecord) -> dict[int, np.ndarray]:
+        """Object key -> mask without GT matching: predicted mask index, or the position of a visible GT object.
+
+        A GT object is visible when its pixels have a furniture class (`is_object_class(rec.object_class(..))`,
+        the rule evaluation scores by): objects listed but not in view are left out, not failed.
+        """
         if self.data.masks == "pred":
-            pm = self.reader.pred_masks(rec.uid)
-            return {int(o["index"]): pm.masks[int(o["index"])] for o in pm.objects}
-        return {k: rec.object_mask(o.inst_id) for k, o in enumerate(rec.objects)}
+            pm = self.reader.pred_masks(rec.uid, rec.image.shape[:2])
+            return {o["index"]: pm.masks[o["index"]] for o in pm.objects}
+        return {k: rec.object_mask(o.inst_id) for k, o in enumerate(rec.objects)
+                if is_object_class(rec.object_class(o.inst_id))}
+
+    def inference_class(self, rec: ImageRecord, k: int) -> int:
+        """The class of inference object key `k`: its predicted mask's annotation, or the GT object's panoptic class."""
+        if self.data.masks == "pred":
+            return next(o for o in self.reader.pred_masks(rec.uid).objects if o["index"] == k)["class_id"]
+        return rec.object_class(rec.objects[k].inst_id)
 
     def _row_masks(self, rec: ImageRecord) -> dict[int, np.ndarray]:
         """inst_id -> object mask (H, W) bool of an image: GT, or the matched predicted masks."""
         gt = {o.inst_id: rec.object_mask(o.inst_id) for o in rec.objects}
         if self.data.masks == "gt":
             return gt
-        pm = self.reader.pred_masks(rec.uid)
+        pm = self.reader.pred_masks(rec.uid, rec.image.shape[:2])
         match = match_pred_masks(pm.masks, gt)
         return {inst: pm.masks[k] for inst, k in match.items()}
 
-    def _depth(self, rec: ImageRecord) -> np.ndarray:
-        return rec.depth if self.data.depth == "gt" else self.reader.pred_depth(rec.uid)
+    def depth_of(self, rec: ImageRecord) -> np.ndarray:
+        """(H, W) float32 metres, NaN invalid: the record's GT depth or its predicted depth (data.depth)."""
+        return rec.depth if self.data.depth == "gt" else self.reader.pred_depth(rec.uid, rec.image.shape[:2])
 
     def __getstate__(self) -> dict:
         """Pickled for data-loader workers without the per-image caches (megabytes each)."""
@@ -273,7 +296,7 @@ class ObjectDataset:
             return self._images[key]
         rng = np.random.default_rng([self.seed, self.epoch, row, 0])
         rec = self.reader.record(self.split, row)
-        depth = np.array(self._depth(rec), np.float32)
+        depth = np.array(self.depth_of(rec), np.float32)
         observed = depth  # normals come from the depth before jitter (jitter moves points, not surfaces)
         if self.augment and self.data.depth_jitter > 0:
             depth = jitter_depth(depth, self.data.depth_jitter, rng)
@@ -311,7 +334,7 @@ class ObjectDataset:
         pix = np.stack(np.divmod(pick, w), axis=1)  # (M, 2) (row, col)
         pred = None
         if not self.targets:
-            pred = self._inference_masks(rec)
+            pred = self.inference_masks(rec)
         elif self.data.masks == "pred":
             pred = self._row_masks(rec)
         state = _ImageState(rec, st, planes, valid, normals, None, uv_for_grid_sample(pix, h, w), pred)
@@ -360,9 +383,9 @@ class ObjectDataset:
         out = {"corners": np.full((8, 3), np.nan, np.float32), "num_faces": 0,
                "tokens": np.array([self.tok.bos_id], np.int64), "types": np.array([TokenType.BOS], np.int8)}
         if self.data.masks == "pred":
-            ann = next(o for o in self.reader.pred_masks(rec.uid).objects if int(o["index"]) == k)
-            return {**out, "inst_id": -1, "class_id": int(ann.get("class_id", 0)), "model_id": "",
-                    "pred_index": k, "score": float(ann.get("score", 1.0))}
+            ann = next(o for o in self.reader.pred_masks(rec.uid).objects if o["index"] == k)
+            return {**out, "inst_id": -1, "class_id": ann["class_id"], "model_id": "", "pred_index": k,
+                    "score": ann["score"]}
         ob = rec.objects[k]
         return {**out, "inst_id": ob.inst_id, "class_id": rec.object_class(ob.inst_id), "model_id": ob.model_id}
 

@@ -1,14 +1,17 @@
 """Reader for the packed 3D-FRONT schema (and the toy world, which writes the same schema).
 
-`PackedReader(root)` opens `root/packed` (a `save_to_disk` DatasetDict, or parquet files named
-`<split>-*.parquet` / `<split>/*.parquet`) or such a folder directly, and gives per split:
+`PackedReader(root)` opens `root/packed` (a `save_to_disk` DatasetDict, or parquet files: shards
+`[data/]<split>-00000-of-00001.parquet` as the Hub writes them, `<split>/*.parquet` or `<split>.parquet`)
+or such a folder directly, and gives per split:
 
 - `record(split, i)` -> `ImageRecord` with decoded arrays (depth in metres, panoptic class and
   instance maps, the camera, the objects; GT meshes only with `with_meshes=True`);
 - `object_table(split)`: the small per-object columns of every row, read through pyarrow without
   touching the heavy mesh columns;
 - `eval_subset(name)`: the image ids of `meta/test_obj.jsonl` / `meta/test_scene.jsonl`;
-- `pred_depth(uid)` and `pred_masks(uid)`: the predicted inputs under `root/pred/`.
+- `pred_depth(uid, size)` and `pred_masks(uid, size)`: the predicted inputs under `root/pred/`
+  (masks (K, H, W) or (K, 1, H, W); a mask's class from an integer `class_id`, else a class name in
+  `class_id` or `label`, Grounded-SAM's score suffix "chair(0.89)" allowed).
 
 Every problem with a file raises `DataError` naming the file and what is wrong.
 """
@@ -16,6 +19,7 @@ Every problem with a file raises `DataError` naming the file and what is wrong.
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -23,10 +27,13 @@ import numpy as np
 
 from pixarmesh.data.schema import (
     ANNOTATIONS_FILE,
+    CLASS_IDS,
     MASKS_FILE,
+    MAX_INST_ID,
     decode_depth,
     decode_panoptic,
     decode_pred_depth,
+    is_object_class,
 )
 
 __all__ = ["PackedReader", "ImageRecord", "ObjectRecord", "DataError", "PredMasks", "read_ply"]
@@ -75,7 +82,42 @@ class ImageRecord:
 @dataclass
 class PredMasks:
     masks: np.ndarray  # (K, H, W) bool
-    objects: list[dict]  # annotations (index, label, class_id, score, box)
+    objects: list[dict]  # annotations (index, label, class_id, score, box); class_id an int 1..11, score a float
+
+
+_SCORE_SUFFIX = re.compile(r"\(\s*(?P<score>[0-9.eE+-]+)\s*\)\s*$")  # Grounded-SAM's "chair(0.89)"
+
+
+def _annotation_class(o: dict, where: str) -> tuple[int, float | None]:
+    """(furniture class 1..11, the label's score suffix or None) of a predicted-mask annotation."""
+    cid, label, suffix = o.get("class_id"), o.get("label"), None
+    if isinstance(cid, str) and cid.strip().isdigit():
+        cid = int(cid)
+    if isinstance(cid, (int, float)) and not isinstance(cid, bool) and float(cid).is_integer():
+        c = int(cid)
+    else:
+        name = cid if isinstance(cid, str) else label
+        if not isinstance(name, str):
+            raise DataError(f"{where}: annotation {o.get('index')} has neither a class_id nor a label")
+        m = _SCORE_SUFFIX.search(name)
+        key = name[:m.start()] if m else name
+        if m:
+            try:
+                suffix = float(m["score"])
+            except ValueError:
+                suffix = None
+        c = CLASS_IDS.get(key.strip().lower(), 0)
+        if not c:
+            raise DataError(f"{where}: annotation {o.get('index')} has the unknown class label {name!r} "
+                            f"(known: {', '.join(CLASS_IDS)})")
+    if not is_object_class(c):
+        raise DataError(f"{where}: annotation {o.get('index')} has class {c}, not a furniture class (1..11)")
+    return c, suffix
+
+
+def _check_size(have: tuple, want: tuple | None, what: str, where) -> None:
+    if want is not None and tuple(have) != tuple(want):
+        raise DataError(f"{where}: {what} is {have[0]}x{have[1]} (H x W) but the image is {want[0]}x{want[1]}")
 
 
 def _array(value, shape: tuple, what: str, where: str) -> np.ndarray:
@@ -85,6 +127,16 @@ def _array(value, shape: tuple, what: str, where: str) -> np.ndarray:
     if not np.isfinite(a).all():
         raise DataError(f"{where}: {what} contains NaN or infinite values")
     return a
+
+
+def _check_inst_ids(ids: list[int], where: str) -> None:
+    """`DataError` unless the instance ids of an image are distinct and in 1..MAX_INST_ID (panoptic instance = id % 1000)."""
+    bad = [i for i in ids if not 1 <= i <= MAX_INST_ID]
+    if bad:
+        raise DataError(f"{where}: inst_id {bad[0]} outside 1..{MAX_INST_ID} (the panoptic instance is id % 1000)")
+    dup = sorted({i for i in ids if ids.count(i) > 1})
+    if dup:
+        raise DataError(f"{where}: inst_id {dup[0]} given to more than one object")
 
 
 def read_ply(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
@@ -126,6 +178,22 @@ def _decode_image_cell(cell, where: str) -> np.ndarray:
     return a
 
 
+_SHARD = re.compile(r"^(?P<split>.+?)-\d+-of-\d+$")  # the Hub's shard names: `<split>-00000-of-00001`
+_NUMBERED = re.compile(r"^(?P<split>.+?)-\d+$")  # `<split>-00000`
+
+
+def _parquet_split(path: Path, root: Path) -> str:
+    """The split of a parquet file under `root`: the `<split>` of a shard name (`[data/]train-00000-of-00003`),
+    else its folder (`train/part-0.parquet`), else its stem without a shard number (`train[-00000].parquet`)."""
+    m = _SHARD.match(path.stem)
+    if m:
+        return m["split"]
+    if path.parent != root:
+        return path.parent.name
+    m = _NUMBERED.match(path.stem)
+    return m["split"] if m else path.stem
+
+
 class PackedReader:
     """The packed dataset under `root` (a dataset root holding `packed/`, or the packed folder itself)."""
 
@@ -153,7 +221,7 @@ class PackedReader:
                 raise DataError(f"{path}: cannot load the saved DatasetDict ({e})") from e
         files: dict[str, list[str]] = {}
         for p in sorted(path.rglob("*.parquet")):
-            split = p.parent.name if p.parent != path else p.name.split("-")[0].split(".")[0]
+            split = _parquet_split(p, path)
             files.setdefault(split, []).append(str(p))
         if not files:
             raise DataError(f"{path}: neither a save_to_disk DatasetDict nor parquet files")
@@ -181,14 +249,18 @@ class PackedReader:
     def object_table(self, split: str) -> dict:
         """Per row: {"uid": [...], "inst_ids", "model_ids", "bounds", "transforms"} (lists), cached.
 
-        Read column-wise through pyarrow, so the heavy `vertices` / `faces` lists are never converted.
+        Read field by field and chunk by chunk through pyarrow (zero-copy child arrays), so the heavy
+        `vertices` / `faces` lists are never copied or converted.
         """
+        import pyarrow as pa
+
         if split not in self._tables:
             table = self.split(split).data.table
-            objects = table.column("objects").combine_chunks()
+            objects = table.column("objects")
             out = {"uid": table.column("uid").to_pylist()}
             for name in SMALL_OBJECT_FIELDS:
-                out[name] = objects.field(name).to_pylist()
+                out[name] = pa.chunked_array([c.field(name) for c in objects.chunks],
+                                             type=objects.type.field(name).type).to_pylist()
             self._tables[split] = out
         return self._tables[split]
 
@@ -216,6 +288,7 @@ class PackedReader:
         objects = [ObjectRecord(int(i), str(m), _array(b, (2, 3), "bounds", where), _array(t, (4, 4), "transform", where))
                    for i, m, b, t in zip(table["inst_ids"][index], table["model_ids"][index],
                                          table["bounds"][index], table["transforms"][index], strict=True)]
+        _check_inst_ids([o.inst_id for o in objects], where)
         if with_meshes:
             obj = ds.select_columns(["objects"]).with_format("numpy")[index]["objects"]
             for o, v, f in zip(objects, obj["vertices"], obj["faces"], strict=True):
@@ -270,8 +343,11 @@ class PackedReader:
                 raise DataError(f"{path}:{n}: bad subset line ({e})") from e
         return out
 
-    def pred_depth(self, uid: str) -> np.ndarray:
-        """(H, W) float32 metres from `pred/depth/{uid}.png` (16-bit, v / 65535 * 20; 0 -> NaN)."""
+    def pred_depth(self, uid: str, size: tuple[int, int] | None = None) -> np.ndarray:
+        """(H, W) float32 metres from `pred/depth/{uid}.png` (16-bit, v / 65535 * 20; 0 -> NaN).
+
+        With `size` = the image's (H, W), a depth map of another size is a `DataError`.
+        """
         import cv2
 
         path = self.root / "pred" / "depth" / f"{uid}.png"
@@ -280,10 +356,14 @@ class PackedReader:
         v = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
         if v is None or v.ndim != 2 or v.dtype != np.uint16:
             raise DataError(f"{path}: expected a 16-bit single-channel PNG")
+        _check_size(v.shape, size, "the predicted depth", path)
         return decode_pred_depth(v)
 
-    def pred_masks(self, uid: str) -> PredMasks:
-        """Predicted masks and their annotations from `pred/masks/{uid}/`."""
+    def pred_masks(self, uid: str, size: tuple[int, int] | None = None) -> PredMasks:
+        """Predicted masks and their annotations from `pred/masks/{uid}/` (see the module docstring).
+
+        With `size` = the image's (H, W), masks of another size are a `DataError`.
+        """
         folder = self.root / "pred" / "masks" / uid
         mpath, apath = folder / MASKS_FILE, folder / ANNOTATIONS_FILE
         for p in (mpath, apath):
@@ -294,14 +374,25 @@ class PackedReader:
                 masks = np.asarray(z["masks"]).astype(bool)
         except Exception as e:
             raise DataError(f"{mpath}: cannot read masks ({e})") from e
+        if masks.ndim == 4 and masks.shape[1] == 1:  # (K, 1, H, W) as SAM returns them
+            masks = masks[:, 0]
         if masks.ndim != 3:
-            raise DataError(f"{mpath}: masks must be (K, H, W), got shape {masks.shape}")
+            raise DataError(f"{mpath}: masks must be (K, H, W) or (K, 1, H, W), got shape {masks.shape}")
+        _check_size(masks.shape[1:], size, "each mask", mpath)
         try:
             ann = json.loads(apath.read_text())
-            objects = list(ann["objects"])
-        except (json.JSONDecodeError, KeyError, TypeError) as e:
+            objects = [dict(o) for o in ann["objects"]]
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
             raise DataError(f"{apath}: bad annotations ({e})") from e
         for o in objects:
-            if not 0 <= int(o.get("index", -1)) < len(masks):
+            try:
+                index = int(o.get("index", -1))
+                score = None if o.get("score") is None else float(o["score"])
+            except (TypeError, ValueError) as e:
+                raise DataError(f"{apath}: bad annotation {o.get('index')!r} ({e})") from e
+            if not 0 <= index < len(masks):
                 raise DataError(f"{apath}: annotation index {o.get('index')} out of range for {len(masks)} masks")
+            o["index"] = index
+            o["class_id"], suffix = _annotation_class(o, str(apath))
+            o["score"] = score if score is not None else suffix if suffix is not None else 1.0
         return PredMasks(masks, objects)

@@ -17,7 +17,9 @@ Predicted inputs (the formats of Depth Pro and Grounded-SAM outputs as the pipel
   "objects": [{"index": k, "label": name, "class_id": int, "score": float,
   "box": [x0, y0, x1, y1]}, ...]}`` where `index` is the mask's position in `masks` and `box` is the
   inclusive pixel box (x = column, y = row). The toy world adds `"source_inst_ids"` (the GT instances a
-  mask came from); readers ignore unknown keys.
+  mask came from); readers ignore unknown keys. The reader also takes `masks` (K, 1, H, W) as SAM returns
+  them, and a class given by name (`class_id` or `label`, Grounded-SAM's "chair(0.89)" included;
+  names from `CLASS_NAMES`, the suffix's score standing in for a missing `score`).
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ import numpy as np
 __all__ = ["CLASS_NAMES", "OBJECT_CLASSES", "WALL", "FLOOR", "CEILING", "CLASS_IDS", "is_object_class",
            "encode_depth", "decode_depth", "DEPTH_MAX", "DEPTH_STEP", "encode_panoptic", "decode_panoptic",
            "panoptic_id", "encode_pred_depth", "decode_pred_depth", "PRED_DEPTH_MAX", "packed_features",
-           "MASKS_FILE", "ANNOTATIONS_FILE"]
+           "MASKS_FILE", "ANNOTATIONS_FILE", "MAX_INST_ID"]
 
 CLASS_NAMES = {
     1: "cabinet", 2: "bed", 3: "chair", 4: "sofa", 5: "table", 6: "desk", 7: "dresser", 8: "lamp",
@@ -40,6 +42,8 @@ WALL, FLOOR, CEILING = 12, 13, 14
 DEPTH_MAX = 10.0  # metres at v = 0
 DEPTH_STEP = DEPTH_MAX / 255  # metres per uint8 step
 PRED_DEPTH_MAX = 20.0  # metres at v = 65535 in the 16-bit predicted depth
+
+MAX_INST_ID = 999  # object instances are 1..999: panoptic id = class * 1000 + instance
 
 MASKS_FILE = "masks.npz"
 ANNOTATIONS_FILE = "annotations.json"
