@@ -158,7 +158,8 @@ def test_forced_failure_is_recorded_and_counted_in_coverage(overfit, tmp_path, c
         assert o.status == "failed" and o.error.startswith("hit the max-token cap (5 tokens)")
         assert o.mesh is None and o.transform is None and o.tokens == 6
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["objects"] == {"total": 3, "ok": 0, "failed": 3, "failed_reasons": {"hit the max-token cap": 3}}
+    assert summary["objects"] == {"total": 3, "ok": 0, "failed": 3, "failed_reasons": {"hit the max-token cap": 3},
+                                  "not_visible": 0}
     assert summary["coverage"] == 0.0 and summary["faces_per_scene"] == 0.0
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["coverage"] == 0.0
     assert read_glb_nodes(out / gt[0]["uid"] / "scene.glb") == {}
