@@ -23,7 +23,8 @@ targets, mesh = MESH or EOS targets, PAD/BOS never count).
 
 Incremental decoding: ``prefill(tokens, cond)`` runs the prefix and first tokens and returns a
 ``KVCache``; ``step(token, cache)`` appends one token per row. ``KVCache.keep(rows)`` drops finished
-rows, so they stop costing work.
+rows, so they stop costing work. The cache is stored in the dtype the attention computes in (bf16
+under bf16 autocast) and grows on demand, so its memory follows the tokens actually generated.
 """
 
 from __future__ import annotations
@@ -66,31 +67,64 @@ class DecoderSpec:
 
 
 class KVCache:
-    """Preallocated per-layer keys/values (B, H, capacity, hd) plus cached cross-attention K/V."""
+    """Per-layer keys/values (B, H, capacity, hd) that grow on demand, plus cached cross-attention K/V.
 
-    def __init__(self, n_layer: int, batch: int, n_head: int, head_dim: int, capacity: int,
-                 device, dtype):
-        shape = (batch, n_head, capacity, head_dim)
-        self.k = [torch.empty(shape, device=device, dtype=dtype) for _ in range(n_layer)]
-        self.v = [torch.empty(shape, device=device, dtype=dtype) for _ in range(n_layer)]
+    Storage is allocated at the first write, in the dtype and on the device of the keys the attention
+    produced (bf16 under bf16 autocast), with room for that write plus `chunk` positions; when full it
+    grows by half (at least `chunk`, at most to `max_capacity`), so memory follows the longest sequence actually generated
+    instead of the prefix + max_seq_len every row could reach.
+    """
+
+    def __init__(self, n_layer: int, max_capacity: int, chunk: int = 256):
+        if chunk < 1:
+            raise ValueError(f"chunk must be >= 1, got {chunk}")
+        self.k: list[torch.Tensor | None] = [None] * n_layer  # (B, H, capacity, hd) each, once written
+        self.v: list[torch.Tensor | None] = [None] * n_layer
         self.cross: list[tuple[torch.Tensor, torch.Tensor] | None] = [None] * n_layer
         self.length = 0  # filled positions (same for every row: all rows advance together)
-        self.capacity = capacity
+        self.max_capacity = max_capacity
+        self.chunk = chunk
 
     @property
     def batch(self) -> int:
         return self.k[0].shape[0]
 
+    @property
+    def capacity(self) -> int:
+        """Positions allocated now (0 before the first write)."""
+        return 0 if self.k[0] is None else self.k[0].shape[2]
+
+    def write(self, layer: int, k: torch.Tensor, v: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Store `k`, `v` (B, H, t, hd) at positions length..length+t of `layer`; return all filled K, V (B, H, S, hd)."""
+        start, t = self.length, k.shape[2]
+        need = start + t
+        if need > self.max_capacity:
+            raise ValueError(f"KV cache full: {need} positions > capacity {self.max_capacity}")
+        old_k, old_v = self.k[layer], self.v[layer]
+        have = 0 if old_k is None else old_k.shape[2]
+        if need > have:
+            size = min(self.max_capacity, need + max(self.chunk, have // 2))  # x1.5: amortized O(1) copies
+            new_k = k.new_empty((*k.shape[:2], size, k.shape[3]))
+            new_v = v.new_empty((*v.shape[:2], size, v.shape[3]))
+            if start:
+                new_k[:, :, :start] = old_k[:, :, :start]
+                new_v[:, :, :start] = old_v[:, :, :start]
+            self.k[layer], self.v[layer] = new_k, new_v
+        self.k[layer][:, :, start:need] = k
+        self.v[layer][:, :, start:need] = v
+        return self.k[layer][:, :, :need], self.v[layer][:, :, :need]
+
     def keep(self, rows: torch.Tensor) -> None:
         """Keep only batch rows `rows` (1-D index tensor), in that order."""
         n = self.length
         for i in range(len(self.k)):
-            # copy only the filled part; the rest stays writable capacity
-            k = self.k[i].new_empty((len(rows), *self.k[i].shape[1:]))
-            v = self.v[i].new_empty((len(rows), *self.v[i].shape[1:]))
-            k[:, :, :n] = self.k[i][rows, :, :n]
-            v[:, :, :n] = self.v[i][rows, :, :n]
-            self.k[i], self.v[i] = k, v
+            if self.k[i] is not None:
+                # copy only the filled part; the rest stays writable capacity
+                k = self.k[i].new_empty((len(rows), *self.k[i].shape[1:]))
+                v = self.v[i].new_empty((len(rows), *self.v[i].shape[1:]))
+                k[:, :, :n] = self.k[i][rows, :, :n]
+                v[:, :, :n] = self.v[i][rows, :, :n]
+                self.k[i], self.v[i] = k, v
             if self.cross[i] is not None:
                 ck, cv = self.cross[i]
                 self.cross[i] = (ck[rows], cv[rows])
@@ -116,12 +150,7 @@ class SelfAttention(nn.Module):
             y = F.scaled_dot_product_attention(q, k, v, is_causal=True, dropout_p=p)
         else:
             start = cache.length
-            if start + t > cache.capacity:
-                raise ValueError(f"KV cache full: {start + t} positions > capacity {cache.capacity}")
-            cache.k[layer][:, :, start:start + t] = k
-            cache.v[layer][:, :, start:start + t] = v
-            k_all = cache.k[layer][:, :, :start + t]  # (B, H, S, hd)
-            v_all = cache.v[layer][:, :, :start + t]
+            k_all, v_all = cache.write(layer, k, v)  # (B, H, S, hd)
             if t == 1:  # one new token sees everything before it
                 y = F.scaled_dot_product_attention(q, k_all, v_all)
             elif start == 0:
@@ -350,16 +379,18 @@ class Decoder(nn.Module):
         return logits, segment_losses(logits, targets, types, mesh_head)
 
     # --- incremental decoding --------------------------------------------------------------------
-    def new_cache(self, batch: int, capacity_tokens: int, device, dtype) -> KVCache:
-        s = self.spec
-        return KVCache(s.n_layer, batch, s.n_head, s.n_embd // s.n_head, s.prefix_len + capacity_tokens,
-                       device, dtype)
+    def new_cache(self, capacity_tokens: int, chunk: int = 256) -> KVCache:
+        """An empty cache for up to `capacity_tokens` tokens after the prefix, grown `chunk` positions past the first write."""
+        return KVCache(self.spec.n_layer, self.spec.prefix_len + capacity_tokens, chunk)
 
     def prefill(self, tokens: torch.Tensor, cond: torch.Tensor, capacity_tokens: int,
-                num_faces: torch.Tensor | None = None) -> tuple[torch.Tensor, KVCache]:
-        """Run prefix + `tokens` (B, T); returns (last logits (B, V), cache holding room for capacity_tokens)."""
+                num_faces: torch.Tensor | None = None, chunk: int = 256) -> tuple[torch.Tensor, KVCache]:
+        """Run prefix + `tokens` (B, T); returns (last logits (B, V), a cache that grows up to capacity_tokens).
+
+        The cache holds prefix + T + `chunk` positions now and grows when full (see `KVCache`).
+        """
         x, ctx = self._embed(tokens, cond, num_faces, 0, with_prefix=True)
-        cache = self.new_cache(tokens.shape[0], capacity_tokens, x.device, x.dtype)
+        cache = self.new_cache(capacity_tokens, chunk)
         h = self._run(x, ctx, cache)
         cache.length = x.shape[1]
         return self.lm_head(h[:, -1]), cache

@@ -75,6 +75,46 @@ def test_prefill_and_steps_match_full_forward(conditioning, mlp):
     assert cache.length == dec.spec.prefix_len + 12
 
 
+@pytest.mark.parametrize("conditioning", ["prefix", "cross_attention"])
+def test_cache_grows_on_demand_and_still_matches_full_forward(conditioning):
+    dec = make_decoder(conditioning)
+    g = torch.Generator().manual_seed(3)
+    tokens = torch.randint(0, 11, (2, 30), generator=g)
+    cond = torch.randn(2, 5, 6, generator=g, dtype=torch.float64)
+    full, _ = dec(tokens, cond)
+    p = dec.spec.prefix_len
+    last, cache = dec.prefill(tokens[:, :2], cond, capacity_tokens=40, chunk=1)
+    assert cache.capacity == p + 2 + 1  # the prefill plus one chunk, not prefix + 40
+    torch.testing.assert_close(last, full[:, 1])
+    sizes = {cache.capacity}
+    for t in range(2, 20):
+        torch.testing.assert_close(dec.step(tokens[:, t], cache), full[:, t])
+        sizes.add(cache.capacity)
+    assert len(sizes) > 3  # it really grew, several times
+    assert cache.length <= cache.capacity <= 1.5 * cache.length + 1  # O(tokens) ...
+    assert cache.capacity < p + 40  # ... not prefix + max_seq_len
+    for t in range(20, 30):  # growing past the first sizes keeps the earlier positions
+        torch.testing.assert_close(dec.step(tokens[:, t], cache), full[:, t])
+    _, small = dec.prefill(tokens[:, :2], cond, capacity_tokens=4, chunk=1)
+    dec.step(tokens[:, 2], small)
+    dec.step(tokens[:, 3], small)
+    with pytest.raises(ValueError, match="KV cache full"):  # the cap still holds
+        dec.step(tokens[:, 4], small)
+
+
+def test_cache_is_stored_in_the_autocast_dtype():
+    dec = make_decoder("cross_attention", dtype=torch.float32)
+    tokens = torch.randint(0, 11, (2, 3), generator=torch.Generator().manual_seed(4))
+    cond = torch.randn(2, 5, 6)
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
+        _, cache = dec.prefill(tokens, cond, capacity_tokens=8)
+        dec.step(tokens[:, 0], cache)
+    assert {t.dtype for t in cache.k + cache.v} == {torch.bfloat16}  # half the bytes of the fp32 embeddings
+    assert {t.dtype for kv in cache.cross for t in kv} == {torch.bfloat16}
+    _, cache32 = dec.prefill(tokens, cond, capacity_tokens=8)
+    assert cache32.k[0].dtype == torch.float32  # no autocast: the model's dtype
+
+
 def test_cache_keep_drops_rows():
     dec = make_decoder("cross_attention")
     g = torch.Generator().manual_seed(2)

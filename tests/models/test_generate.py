@@ -56,6 +56,30 @@ def test_cached_equals_uncached_greedy(name, conditioning):
         assert a["finished"] == b["finished"]
 
 
+def test_cache_memory_follows_the_generated_tokens_not_the_cap(monkeypatch):
+    tok = TOKENIZERS["edgerunner"]()
+    model, _, cond = model_and_cond(tok, "prefix")
+    g = tok.grammar()
+    cap = model.decoder.spec.max_seq_len  # the largest cap allowed: the old cache was prefix + cap + 1 per row
+    caches, prefill = [], model.decoder.prefill
+
+    def small_chunks(*args, **kwargs):  # grow from a small start, so the test sees the growth
+        logits, cache = prefill(*args, **{**kwargs, "chunk": 8})
+        caches.append(cache)
+        return logits, cache
+
+    monkeypatch.setattr(model.decoder, "prefill", small_chunks)
+    cached = generate_tokens(model.decoder, cond, tok.bos_id, g, SamplingConfig(max_new_tokens=cap))
+    uncached = generate_tokens(model.decoder, cond, tok.bos_id, g, SamplingConfig(max_new_tokens=cap, use_cache=False))
+    for a, b in zip(cached, uncached, strict=True):
+        np.testing.assert_array_equal(a["tokens"], b["tokens"])
+        assert a["finished"] == b["finished"]
+    longest = model.decoder.spec.prefix_len + max(len(r["tokens"]) for r in cached)
+    assert all(r["finished"] for r in cached) and longest < cap // 2  # rows end well before the cap
+    assert caches[0].capacity <= 1.5 * longest + 8  # O(generated tokens) ...
+    assert caches[0].capacity < caches[0].max_capacity  # ... not prefix + cap
+
+
 @pytest.mark.parametrize("conditioning", ["prefix", "cross_attention"])
 def test_batched_rows_of_different_lengths_equal_each_alone(conditioning):
     tok = TOKENIZERS["edgerunner"]()
