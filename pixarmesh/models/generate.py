@@ -3,7 +3,9 @@
 All objects of a scene run as one batch. Every row starts with `<bos>` right after the same prefix,
 and all live rows advance one token per step, so their KV caches stay aligned without padding; when
 a row finishes (its grammar state accepts, or it reaches SEP in stage-1 mode) or hits the token cap
-it is dropped from the batch and from the cache, so it stops costing work.
+it is dropped from the batch and from the cache, so it stops costing work. Finished rows are found
+on the host only every `SamplingConfig.sync_every` steps (each check waits for the GPU); in between a
+finished row keeps stepping, its tokens discarded, so what is returned does not change.
 
 Each step is constrained by the tokenizer's DFA (`TokenGrammar.torch_tables`): logits of tokens not
 allowed in a row's state are set to -inf, then ``state = next_state[state, token]``. Hence every
@@ -36,6 +38,10 @@ class SamplingConfig:
     max_new_tokens: int = 4096  # cap on tokens after <bos>
     seed: int = 0
     use_cache: bool = True  # False recomputes the whole sequence every step (reference / tests)
+    # steps between host checks for finished rows (a GPU sync each); rows done in between ride along
+    # masked and discarded: greedy output is the same for any value; sampled output (temperature > 0)
+    # depends on it as it does on the batch's rows, since finished rows still draw until the check
+    sync_every: int = 32
 
 
 def filter_logits(logits: torch.Tensor, top_k: int = 0, top_p: float = 1.0) -> torch.Tensor:
@@ -77,6 +83,8 @@ def generate_tokens(decoder: Decoder, cond: torch.Tensor, bos_id: int, grammar=N
     e.g. `<bos> pose <sep>` for a given layout); they count toward the `max_new_tokens` cap.
     """
     s = sampling or SamplingConfig()
+    if s.sync_every < 1:
+        raise ValueError(f"sync_every must be >= 1, got {s.sync_every}")
     if not 1 <= s.max_new_tokens <= decoder.spec.max_seq_len:
         raise ValueError(f"max_new_tokens must be in [1, max_seq_len={decoder.spec.max_seq_len}], "
                          f"got {s.max_new_tokens}")
@@ -107,14 +115,17 @@ def generate_tokens(decoder: Decoder, cond: torch.Tensor, bos_id: int, grammar=N
     out[:, :p] = prefix
     length = torch.full((b,), p, dtype=torch.long, device=device)
     finished = torch.zeros(b, dtype=torch.bool, device=device)
-    rows = torch.arange(b, device=device)  # original index of each live row
+    rows = torch.arange(b, device=device)  # original index of each row still in the batch
+    alive = torch.ones(b, dtype=torch.bool, device=device)  # (B_live,) not done yet (checked on the host every sync_every steps)
     if grammar is not None:
+        bad = torch.zeros(p, b, dtype=torch.bool, device=device)  # (P, B) forced tokens the grammar rejects
         for j in range(p):
-            bad = ~allowed[state, prefix[:, j]]
-            if bool(bad.any()):
-                raise ValueError(f"forced prefix token {j} is not allowed by the grammar in rows "
-                                 f"{bad.nonzero()[:, 0].tolist()}")
+            bad[j] = ~allowed[state, prefix[:, j]]
             state = next_state[state, prefix[:, j]]
+        if bool(bad.any()):  # one host sync for the whole prefix
+            j = int(bad.any(1).nonzero()[0, 0])
+            raise ValueError(f"forced prefix token {j} is not allowed by the grammar in rows "
+                             f"{bad[j].nonzero()[:, 0].tolist()}")
 
     seq = prefix  # (B_live, t) only used without the cache
     faces = num_faces
@@ -127,9 +138,11 @@ def generate_tokens(decoder: Decoder, cond: torch.Tensor, bos_id: int, grammar=N
         logits = logits.float()
         if grammar is not None:
             logits = logits.masked_fill(~allowed[state], float("-inf"))
+        # rows done since the last check ride along until it; any finite logits keep their (discarded) draw valid
+        logits = logits.masked_fill(~alive[:, None], 0.0)
         tok = _choose(logits, s, gen)  # (B_live,)
-        out[rows, step] = tok
-        length[rows] = step + 1
+        out[rows, step] = torch.where(alive, tok, out[rows, step])
+        length[rows] = torch.where(alive, step + 1, length[rows])
         if grammar is not None:
             state = next_state[state, tok]
             done = accepting[state] | stuck[state]  # a stuck row ends unfinished
@@ -137,22 +150,24 @@ def generate_tokens(decoder: Decoder, cond: torch.Tensor, bos_id: int, grammar=N
             done = (tok[:, None] == stop).any(-1) if stop.numel() else torch.zeros_like(tok, dtype=torch.bool)
         ok = done if grammar is None else accepting[state]
         if step == cap:
-            finished[rows] = ok
+            finished[rows] |= alive & ok
             break
-        if bool(done.any()):
-            finished[rows[done & ok]] = True
-            keep = (~done).nonzero()[:, 0]
+        finished[rows] |= alive & done & ok
+        alive = alive & ~done
+        if (step - p + 1) % s.sync_every == 0:  # the only host sync of the loop
+            keep = alive.nonzero()[:, 0]
             if keep.numel() == 0:
                 break
-            rows, tok = rows[keep], tok[keep]
-            cond = cond[keep]
-            faces = faces[keep] if faces is not None else None
-            if grammar is not None:
-                state = state[keep]
-            if s.use_cache:
-                cache.keep(keep)
-            else:
-                seq = seq[keep]
+            if keep.numel() < alive.numel():
+                rows, tok, alive = rows[keep], tok[keep], alive[keep]
+                cond = cond[keep]
+                faces = faces[keep] if faces is not None else None
+                if grammar is not None:
+                    state = state[keep]
+                if s.use_cache:
+                    cache.keep(keep)
+                else:
+                    seq = seq[keep]
         if s.use_cache:
             logits = decoder.step(tok, cache)
         else:

@@ -81,6 +81,56 @@ def test_cache_memory_follows_the_generated_tokens_not_the_cap(monkeypatch):
 
 
 @pytest.mark.parametrize("conditioning", ["prefix", "cross_attention"])
+def test_checking_for_finished_rows_every_n_steps_changes_nothing(conditioning):
+    tok = TOKENIZERS["edgerunner"]()
+    model, _, cond = model_and_cond(tok, conditioning)
+    g = tok.grammar()
+    runs = {(n, c): generate_tokens(model.decoder, cond, tok.bos_id, g,
+                                    SamplingConfig(max_new_tokens=120, sync_every=n, use_cache=c))
+            for n in (1, 7, 32) for c in (True, False)}
+    ref = runs[(1, False)]
+    assert len({len(r["tokens"]) for r in ref}) > 1  # rows finish at different steps, between checks
+    for run in runs.values():
+        for a, b in zip(run, ref, strict=True):
+            np.testing.assert_array_equal(a["tokens"], b["tokens"])
+            assert a["finished"] == b["finished"]
+    stage1 = [generate_tokens(model.decoder, cond, tok.bos_id, g, SamplingConfig(max_new_tokens=120, sync_every=n),
+                              stop_state=g.mesh_start) for n in (1, 32)]
+    for a, b in zip(*stage1, strict=True):  # rows stop at <sep>, mid-interval
+        np.testing.assert_array_equal(a["tokens"], b["tokens"])
+        assert a["tokens"][-1] == tok.sep_id and a["finished"] and b["finished"]
+    with pytest.raises(ValueError, match="sync_every"):
+        generate_tokens(model.decoder, cond, tok.bos_id, g, SamplingConfig(sync_every=0))
+
+
+def test_host_syncs_are_one_per_sync_every_steps(monkeypatch):
+    tok = TOKENIZERS["edgerunner"]()
+    model, _, cond = model_and_cond(tok, "prefix")
+    g = tok.grammar()
+    syncs = {"n": 0}
+
+    def counting(name):
+        original = getattr(torch.Tensor, name)
+
+        def wrapped(self, *args, **kwargs):
+            syncs["n"] += 1
+            return original(self, *args, **kwargs)
+        return wrapped
+
+    for name in ("__bool__", "__int__", "__float__", "item", "tolist", "nonzero"):  # each waits for the device
+        monkeypatch.setattr(torch.Tensor, name, counting(name))
+    counts = {}
+    for n in (1, 8):
+        syncs["n"] = 0
+        rows = generate_tokens(model.decoder, cond, tok.bos_id, g, SamplingConfig(max_new_tokens=200, sync_every=n))
+        counts[n] = syncs["n"]
+    steps = max(len(r["tokens"]) for r in rows) - 1
+    assert steps > 40  # long enough for the count to tell
+    assert counts[8] <= steps / 8 + 3  # was one (or two) per generated token
+    assert counts[1] >= steps  # the counter sees them
+
+
+@pytest.mark.parametrize("conditioning", ["prefix", "cross_attention"])
 def test_batched_rows_of_different_lengths_equal_each_alone(conditioning):
     tok = TOKENIZERS["edgerunner"]()
     model, _, cond = model_and_cond(tok, conditioning)
