@@ -118,7 +118,7 @@ class TrainConfig:
     mesh_head_tokens: int = param(0, "the first N mesh targets of each sequence, whose start names the object, "
                                      "are counted mesh_head_weight times (0: none)")
     mesh_head_weight: float = param(1.0, "weight of each of those mesh_head_tokens targets in the loss (1: plain token mean, the paper)")
-    precision: Literal["auto", "bf16", "fp32"] = param("auto", "auto: bf16 autocast on GPU, fp32 on CPU")
+    precision: Literal["auto", "bf16", "fp32"] = param("auto", "autocast of training, its val samples and inference; auto: bf16 on a GPU that supports it, else fp32")
     seed: int = param(0, "seed for weights, data order and augmentation")
     log_every: int = param(10, "steps between logged scalars")
     val_every: int = param(1000, "steps between validation passes")

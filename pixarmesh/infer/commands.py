@@ -26,7 +26,7 @@ def infer(checkpoint: str, data: str, out: str, split: str = "test", subset: str
     sampling = SamplingConfig(temperature=temperature, top_k=top_k, top_p=top_p, max_new_tokens=cap, seed=seed)
     device_of = next(model.parameters()).device
     predictor = ModelPredictor(model, tok, sampling, device_of, str(checkpoint), layout, gt_face_counts, grow_boxes,
-                               weights_sha256(checkpoint))
+                               weights_sha256(checkpoint), precision=cfg.train.precision)
     ids = read_subset(subset, data) if subset else None
     return run_inference(predictor, cfg, split, out, ids, layout=layout)
 

@@ -6,6 +6,7 @@ mesh in the normalized scene frame: `fit_box_transform` maps the mesh's own AABB
 decoded pose corners. With a GT layout the pose tokens of every row are forced to the GT corners
 (a teacher-forced `<bos> pose <sep>` prefix), so only the mesh is generated; with GT face counts
 (an oracle / debugging mode) the decoder gets each object's true face count instead of 0 = unknown.
+Generation autocasts by the run's `train.precision` (bf16 on a GPU that supports it for ``auto``).
 With `grow_boxes` (a quantile; off by default, as in the paper) each decoded box is grown along its
 own axes to hold the object's observed points before the mesh is placed (`grow_box_to_points`):
 the visible surface lies inside the object, and an under-trained decoder's boxes come out too small.
@@ -90,7 +91,10 @@ class ModelPredictor:
     name = "pixarmesh"
 
     def __init__(self, model, tokenizer, sampling, device, checkpoint: str, layout: str = "pred",
-                 gt_face_counts: bool = False, grow_boxes: float | None = None, weights_sha256: str | None = None):
+                 gt_face_counts: bool = False, grow_boxes: float | None = None, weights_sha256: str | None = None,
+                 precision: str = "fp32"):
+        from pixarmesh.models.precision import autocast_dtype
+
         if layout not in ("pred", "gt"):
             raise ValueError(f"layout must be 'pred' or 'gt', got {layout!r}")
         check_grow_boxes(grow_boxes, layout)
@@ -99,10 +103,13 @@ class ModelPredictor:
         self.device, self.checkpoint = device, checkpoint
         self.layout, self.gt_face_counts = layout, gt_face_counts
         self.needs_corners, self.needs_face_counts = layout == "gt", gt_face_counts
+        # `precision`: the run's train.precision; generation autocasts as training did (models.precision)
+        self.autocast_dtype = autocast_dtype(precision, device)
         # recorded with each prediction; a resumed run must match them (`runner.check_resumable`)
         sampled = ("temperature", "top_k", "top_p", "max_new_tokens", "seed")
         self.settings = {"weights_sha256": weights_sha256, "gt_face_counts": gt_face_counts,
-                         "sampling": {k: getattr(sampling, k) for k in sampled}}
+                         "sampling": {k: getattr(sampling, k) for k in sampled},
+                         "precision": "fp32" if self.autocast_dtype is None else "bf16"}
 
     def predict(self, samples: list[dict], keys: list[int], truths: list[ObjectTruth], context=None) -> list[PlacedObject]:
         """Placed objects for the samples (one per object) of ONE image; `keys` are their object indices."""
@@ -110,6 +117,7 @@ class ModelPredictor:
 
         from pixarmesh.data.collate import collate_objects
         from pixarmesh.models.generate import generate_objects
+        from pixarmesh.models.precision import autocast
         from pixarmesh.tokenizers.sequence import build_object_sequence
 
         if not samples:
@@ -131,7 +139,8 @@ class ModelPredictor:
                 prefix = torch.from_numpy(np.stack(rows)).to(self.device)  # (B, P)
             if self.gt_face_counts:
                 num_faces = torch.tensor([truths[i].num_faces or 0 for i in run], dtype=torch.long, device=self.device)
-            gens = generate_objects(self.model, batch, self.tok, self.sampling, num_faces=num_faces, prefix=prefix)
+            with autocast(self.autocast_dtype, self.device):
+                gens = generate_objects(self.model, batch, self.tok, self.sampling, num_faces=num_faces, prefix=prefix)
             for i, gen in zip(run, gens, strict=True):
                 if self.grow_boxes is not None and gen.corners is not None:
                     gen = replace(gen, corners=grow_box_to_points(gen.corners, samples[i]["object_points"],

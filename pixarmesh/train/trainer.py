@@ -40,6 +40,7 @@ from torch.nn.parallel import DistributedDataParallel
 
 from pixarmesh.config import config_to_dict, save_config
 from pixarmesh.data.batching import BatchPlan, micro_batches, padding_fraction
+from pixarmesh.models.precision import autocast, autocast_dtype
 from pixarmesh.schema import Config
 from pixarmesh.train.checkpoint import CheckpointManager, load_state_into, read_weights
 from pixarmesh.train.distributed import DistInfo, cleanup_distributed, init_distributed
@@ -124,13 +125,6 @@ class _ByEpochIndex(torch.utils.data.Dataset):
 
 def _to_device(batch: dict, device: torch.device) -> dict:
     return {k: v.to(device, non_blocking=True) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
-
-
-def _autocast(cfg: Config, device: torch.device):
-    use_bf16 = cfg.train.precision == "bf16" or (cfg.train.precision == "auto" and device.type == "cuda")
-    if not use_bf16:
-        return contextlib.nullcontext()
-    return torch.autocast(device_type=device.type, dtype=torch.bfloat16)
 
 
 def _memory_mb(device: torch.device) -> float:
@@ -245,6 +239,7 @@ def train(cfg: Config, data: TrainingData | None = None, val_data: TrainingData 
     batches = iter(loader)
     progress = _progress(dist, start, t.max_steps)
     mesh_head = t.mesh_head_tokens if t.mesh_head_weight != 1.0 else 0  # head loss only when it is weighted
+    amp = autocast_dtype(t.precision, dist.device)  # bf16 or None (fp32)
     try:
         for step in range(start, t.max_steps):
             t0 = time.perf_counter()
@@ -258,7 +253,7 @@ def train(cfg: Config, data: TrainingData | None = None, val_data: TrainingData 
                 batch = _to_device(next(batches), dist.device)
                 torch.manual_seed(micro_seed(t.seed, step, a * dist.world_size + dist.rank))
                 sync = a == plan.accumulation - 1 or not dist.distributed
-                with (contextlib.nullcontext() if sync else net.no_sync()), _autocast(cfg, dist.device):
+                with (contextlib.nullcontext() if sync else net.no_sync()), autocast(amp, dist.device):
                     out = net(batch, mesh_head=mesh_head)
                 (objective(out, t.pose_loss_weight, t.mesh_head_weight) / plan.accumulation).backward()
                 for k in sums:
@@ -321,10 +316,11 @@ def validate(model: torch.nn.Module, data: TrainingData, cfg: Config, dist: Dist
     """Mean loss over the first `max_batches` micro-batches of `data` (epoch 0, fixed order)."""
     model.eval()
     mb = cfg.train.micro_batch_size
+    amp = autocast_dtype(cfg.train.precision, dist.device)
     losses = []
     for start in range(0, min(len(data), max_batches * mb), mb):
         batch = data.collate([data.sample(i, 0) for i in range(start, min(len(data), start + mb))])
-        with _autocast(cfg, dist.device):
+        with autocast(amp, dist.device):
             losses.append(float(model(_to_device(batch, dist.device))["loss"]))
     return float(np.mean(losses)) if losses else float("nan")
 
@@ -347,6 +343,8 @@ def write_val_samples(model: torch.nn.Module, data: TrainingData, cfg: Config, t
                       out: Path) -> list[Path]:
     """Generate the first `train.val_samples` validation objects; write OBJs beside their GT.
 
+    Generation runs in the training precision (`train.precision`, see `models.precision`).
+
     Per object k: `{k:02d}_box_pred.obj` / `_box_gt.obj` (the pose as a box in the normalized scene
     frame) and, in stage 2, `{k:02d}_mesh_pred.obj` / `_mesh_gt.obj` (the canonical mesh). A generation
     that failed writes `{k:02d}_error.txt` with its reason instead of the prediction.
@@ -360,8 +358,9 @@ def write_val_samples(model: torch.nn.Module, data: TrainingData, cfg: Config, t
     samples = [data.sample(i, 0) for i in range(n)]
     batch = data.collate(samples)
     stage1 = cfg.train.stage == 1
-    out_objects = generate_objects(model, _to_device(batch, dist.device), tokenizer,
-                                   SamplingConfig(max_new_tokens=cfg.model.max_seq_len - 1), stage1=stage1)
+    with autocast(autocast_dtype(cfg.train.precision, dist.device), dist.device):
+        out_objects = generate_objects(model, _to_device(batch, dist.device), tokenizer,
+                                       SamplingConfig(max_new_tokens=cfg.model.max_seq_len - 1), stage1=stage1)
     written = []
     for k, (gen, sample) in enumerate(zip(out_objects, samples, strict=True)):
         tokens = np.asarray(sample["tokens"])

@@ -86,3 +86,24 @@ def test_forced_prefix_is_kept_and_grammar_follows_it(random_model):
         assert r["finished"] == (parsed.error is None)  # the grammar, stepped through the prefix, constrained the rest
     with pytest.raises(ValueError, match="prefix"):
         generate_tokens(model.decoder, cond, tok.bos_id, tok.grammar(), SamplingConfig(max_new_tokens=3), prefix=prefix)
+
+
+@pytest.mark.parametrize("precision,want", [("bf16", torch.bfloat16), ("fp32", None), ("auto", None)])
+def test_inference_generates_in_the_runs_precision(monkeypatch, precision, want):
+    from pixarmesh.data import collate
+    from pixarmesh.infer.scene import ModelPredictor, ObjectTruth
+    from pixarmesh.models import generate
+
+    seen = []
+
+    def spy(model, batch, tokenizer, sampling, num_faces=None, prefix=None):
+        seen.append(torch.get_autocast_dtype("cpu") if torch.is_autocast_enabled("cpu") else None)
+        return [_gen(error="stub")]
+
+    monkeypatch.setattr(collate, "collate_objects", lambda samples, pad_id: {})
+    monkeypatch.setattr(generate, "generate_objects", spy)
+    tok = tokenizer_from_config(load_config(REPO / "configs/models/tiny.yaml").tokenizer)
+    p = ModelPredictor(None, tok, SamplingConfig(), torch.device("cpu"), "ckpt", precision=precision)
+    out = p.predict([{"class_id": 1}], [0], [ObjectTruth(None)])
+    assert seen == [want] and out[0].error == "stub"
+    assert p.settings["precision"] == ("bf16" if want else "fp32")  # recorded: a resumed run must match

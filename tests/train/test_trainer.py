@@ -137,6 +137,26 @@ def test_validation_writes_generated_objects_beside_their_gt(tmp_path):
         assert (out / f"{k:02d}_mesh_pred.obj").exists() or (out / f"{k:02d}_error.txt").exists()
 
 
+@pytest.mark.parametrize("precision,want", [("bf16", torch.bfloat16), ("fp32", None), ("auto", None)])
+def test_validation_samples_generate_in_the_training_precision(tmp_path, monkeypatch, precision, want):
+    from pixarmesh.models import generate
+    from pixarmesh.models.pixarmesh import build_model
+    from pixarmesh.train.distributed import DistInfo
+    from pixarmesh.train.trainer import write_val_samples
+
+    cfg = tiny_cfg(tmp_path, precision=precision, val_samples=2)
+    tok, data = data_for(cfg)
+    seen = []
+
+    def spy(model, batch, tokenizer, sampling, stage1=False):
+        seen.append(torch.get_autocast_dtype("cpu") if torch.is_autocast_enabled("cpu") else None)
+        return [generate.GeneratedObject(np.zeros(1, np.int64), None, None, None, "stub")] * 2
+
+    monkeypatch.setattr(generate, "generate_objects", spy)
+    write_val_samples(build_model(cfg, tok), data, cfg, tok, DistInfo(0, 1, 0, torch.device("cpu")), tmp_path / "s")
+    assert seen == [want]  # auto on a CPU: fp32, as the training steps
+
+
 def test_pose_loss_weight_changes_the_step_but_not_the_logged_loss(tmp_path):
     runs = {}
     for w in (1.0, 5.0):
