@@ -123,6 +123,10 @@ class TrainConfig:
     log_every: int = param(10, "steps between logged scalars")
     val_every: int = param(1000, "steps between validation passes")
     val_samples: int = param(4, "validation objects generated at each validation pass and written as OBJ beside their GT")
+    val_max_new_tokens: int = param(4096, "cap on the tokens each validation sample generates (and max_seq_len - 1); "
+                                          "rank 0 generates while the other ranks wait")
+    dist_timeout_minutes: float = param(30.0, "how long a collective waits for the other ranks before failing "
+                                              "(validation sampling on rank 0 must fit in it)")
     save_every: int = param(1000, "steps between checkpoints")
     keep_last: int = param(3, "step checkpoints kept besides last and best")
     compile: bool = param(False, "wrap the model in torch.compile")
@@ -141,6 +145,10 @@ class TrainConfig:
         if self.mesh_head_tokens < 0 or self.mesh_head_weight < 0:
             raise ValueError(f"mesh_head_tokens and mesh_head_weight must be >= 0, got "
                              f"{self.mesh_head_tokens} and {self.mesh_head_weight}")
+        if self.val_max_new_tokens < 1:
+            raise ValueError(f"val_max_new_tokens must be >= 1, got {self.val_max_new_tokens}")
+        if self.dist_timeout_minutes <= 0:
+            raise ValueError(f"dist_timeout_minutes must be > 0, got {self.dist_timeout_minutes}")
         if self.mesh_head_weight != 1.0 and self.mesh_head_tokens == 0:
             raise ValueError(f"mesh_head_weight {self.mesh_head_weight} has no effect: mesh_head_tokens is 0")
 

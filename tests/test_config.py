@@ -121,6 +121,8 @@ def test_validation_errors(tmp_path):
         "train:\n  stage1_mesh_tokens: -1\n": "stage1_mesh_tokens must be >= 0",
         "train:\n  mesh_head_weight: 20\n": "mesh_head_weight 20.0 has no effect: mesh_head_tokens is 0",
         "train:\n  mesh_head_tokens: 8\n  mesh_head_weight: -1\n": "mesh_head_tokens and mesh_head_weight must be >= 0",
+        "train:\n  val_max_new_tokens: 0\n": "val_max_new_tokens must be >= 1",
+        "train:\n  dist_timeout_minutes: 0\n": "dist_timeout_minutes must be > 0",
     }
     for i, (text, pattern) in enumerate(cases.items()):
         with pytest.raises(ConfigError, match=pattern):

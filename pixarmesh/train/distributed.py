@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
+from datetime import timedelta
 
 import torch
 import torch.distributed as dist
@@ -32,10 +33,12 @@ class DistInfo:
         return self.world_size > 1
 
 
-def init_distributed(device: str | None = None) -> DistInfo:
+def init_distributed(device: str | None = None, timeout_minutes: float = 30.0) -> DistInfo:
     """Join the process group torchrun describes (or run alone) and pick this process's device.
 
-    `device` forces "cpu" or "cuda"; by default CUDA is used when available.
+    `device` forces "cpu" or "cuda"; by default CUDA is used when available. `timeout_minutes`: how
+    long a collective waits for the other ranks (`train.dist_timeout_minutes`; rank 0 writing
+    validation samples keeps the others waiting in the next collective).
     """
     world = int(os.environ.get("WORLD_SIZE", "1"))
     rank = int(os.environ.get("RANK", "0"))
@@ -47,7 +50,8 @@ def init_distributed(device: str | None = None) -> DistInfo:
     else:
         dev = torch.device("cpu")
     if world > 1 and not dist.is_initialized():
-        dist.init_process_group(backend="nccl" if use_cuda else "gloo", rank=rank, world_size=world)
+        dist.init_process_group(backend="nccl" if use_cuda else "gloo", rank=rank, world_size=world,
+                                timeout=timedelta(minutes=timeout_minutes))
     return DistInfo(rank=rank, world_size=world, local_rank=local, device=dev)
 
 

@@ -192,7 +192,7 @@ def train(cfg: Config, data: TrainingData | None = None, val_data: TrainingData 
 
     t = cfg.train
     own_dist = dist is None
-    dist = dist or init_distributed()
+    dist = dist or init_distributed(timeout_minutes=t.dist_timeout_minutes)
     run_dir = Path(t.run_dir)
     tokenizer = tokenizer or tokenizer_from_config(cfg.tokenizer)
     data = data if data is not None else _default_data(cfg, cfg.data.train_split, tokenizer)
@@ -246,8 +246,10 @@ def train(cfg: Config, data: TrainingData | None = None, val_data: TrainingData 
             lr = lr_at(step, t)
             set_lr(optimizer, lr)
             net.train()
-            sums = {"loss": 0.0, "pose_loss": 0.0, "mesh_loss": 0.0, **({"head_loss": 0.0} if mesh_head else {})}
-            tokens = 0
+            logged = ["loss", "pose_loss", "mesh_loss", *(["head_loss"] if mesh_head else [])]
+            # per-micro-batch means over accumulation, then the token count: summed on the device in
+            # float64 (what float() gave) and read once per step, so micro-batches never wait for the GPU
+            acc = torch.zeros(len(logged) + 1, dtype=torch.float64, device=dist.device)  # (K + 1,)
             _, micro = micro_batches(plan, step, dist.rank, lengths)
             for a in range(plan.accumulation):
                 batch = _to_device(next(batches), dist.device)
@@ -256,12 +258,13 @@ def train(cfg: Config, data: TrainingData | None = None, val_data: TrainingData 
                 with (contextlib.nullcontext() if sync else net.no_sync()), autocast(amp, dist.device):
                     out = net(batch, mesh_head=mesh_head)
                 (objective(out, t.pose_loss_weight, t.mesh_head_weight) / plan.accumulation).backward()
-                for k in sums:
-                    sums[k] += float(out[k].detach()) / plan.accumulation
-                tokens += int((batch["types"] != 0).sum())
-            grad_norm = float(torch.nn.utils.clip_grad_norm_(model.parameters(), t.grad_clip))
+                acc += torch.stack([*(out[k].detach().double() / plan.accumulation for k in logged),
+                                    (batch["types"] != 0).sum().double()])
+            norm = torch.nn.utils.clip_grad_norm_(model.parameters(), t.grad_clip)
             optimizer.step()
             optimizer.zero_grad(set_to_none=True)
+            *means, tokens, grad_norm = torch.cat([acc, norm.detach().double().reshape(1)]).tolist()  # one sync
+            sums = dict(zip(logged, means, strict=True))
             done = step + 1
             result.step = done
             scalars = {**_reduce(sums, dist), "lr": lr, "grad_norm": grad_norm,
@@ -358,9 +361,10 @@ def write_val_samples(model: torch.nn.Module, data: TrainingData, cfg: Config, t
     samples = [data.sample(i, 0) for i in range(n)]
     batch = data.collate(samples)
     stage1 = cfg.train.stage == 1
+    cap = min(cfg.model.max_seq_len - 1, cfg.train.val_max_new_tokens)  # rank 0 samples while the others wait
     with autocast(autocast_dtype(cfg.train.precision, dist.device), dist.device):
         out_objects = generate_objects(model, _to_device(batch, dist.device), tokenizer,
-                                       SamplingConfig(max_new_tokens=cfg.model.max_seq_len - 1), stage1=stage1)
+                                       SamplingConfig(max_new_tokens=cap), stage1=stage1)
     written = []
     for k, (gen, sample) in enumerate(zip(out_objects, samples, strict=True)):
         tokens = np.asarray(sample["tokens"])

@@ -146,15 +146,45 @@ def test_validation_samples_generate_in_the_training_precision(tmp_path, monkeyp
 
     cfg = tiny_cfg(tmp_path, precision=precision, val_samples=2)
     tok, data = data_for(cfg)
-    seen = []
+    seen, caps = [], []
 
     def spy(model, batch, tokenizer, sampling, stage1=False):
         seen.append(torch.get_autocast_dtype("cpu") if torch.is_autocast_enabled("cpu") else None)
+        caps.append(sampling.max_new_tokens)
         return [generate.GeneratedObject(np.zeros(1, np.int64), None, None, None, "stub")] * 2
 
     monkeypatch.setattr(generate, "generate_objects", spy)
-    write_val_samples(build_model(cfg, tok), data, cfg, tok, DistInfo(0, 1, 0, torch.device("cpu")), tmp_path / "s")
+    model, dist = build_model(cfg, tok), DistInfo(0, 1, 0, torch.device("cpu"))
+    write_val_samples(model, data, cfg, tok, dist, tmp_path / "s")
     assert seen == [want]  # auto on a CPU: fp32, as the training steps
+    short = tiny_cfg(tmp_path, precision=precision, val_samples=2, val_max_new_tokens=40)
+    write_val_samples(model, data, short, tok, dist, tmp_path / "s")
+    assert caps == [cfg.model.max_seq_len - 1, 40]  # the smaller of max_seq_len - 1 and the cap
+
+
+def test_the_collective_timeout_reaches_init_process_group(tmp_path, monkeypatch):
+    from datetime import timedelta
+
+    from pixarmesh.train import distributed
+
+    seen = {}
+
+    class Stop(Exception):
+        pass
+
+    def spy(**kwargs):
+        seen.update(kwargs)
+        raise Stop
+
+    monkeypatch.setenv("WORLD_SIZE", "2")
+    monkeypatch.setattr(distributed.dist, "is_initialized", lambda: False)
+    monkeypatch.setattr(distributed.dist, "init_process_group", spy)
+    cfg = tiny_cfg(tmp_path, dist_timeout_minutes=90)
+    tok, data = data_for(cfg)
+    with pytest.raises(Stop):
+        train(cfg, data, tokenizer=tok)
+    assert seen["timeout"] == timedelta(minutes=90) and seen["world_size"] == 2
+    assert tiny_cfg(tmp_path).train.dist_timeout_minutes == 30  # the default: half an hour
 
 
 def test_pose_loss_weight_changes_the_step_but_not_the_logged_loss(tmp_path):
