@@ -216,3 +216,69 @@ def test_cli_help_lists_subcommands():
     assert r.returncode == 0
     for name in ("config", "demo"):
         assert name in r.stdout
+
+
+# Bytes one decoder block keeps for the backward pass per token, in units of n_embd, under bf16
+# autocast: measured by recording the tensors autograd saves (torch.autograd.graph.saved_tensors_hooks)
+# for one Block at two lengths and taking the difference per token (the method of the GPU audit;
+# test_saved_bytes_per_token_match_the_measurement below re-measures them). 36.1 and 62.2 measured.
+SAVED_PER_TOKEN = {("prefix", "gelu"): 37, ("cross_attention", "geglu"): 63}
+BLOCK_INPUT = 4  # with grad_checkpointing a block keeps only its fp32 input, 4 bytes per channel
+ACTIVATION_BUDGET_GIB = 70  # of an 80 GB GPU, leaving room for weights, AdamW state, logits, the encoder
+
+
+def decoder_activation_gib(cfg) -> float:
+    """Decoder activations of one micro-batch of the longest sequences (GiB), from the resolved config."""
+    from pixarmesh.tokenizers import tokenizer_from_config
+
+    m, t = cfg.model, cfg.train
+    prefix = m.num_latents + 1 if m.conditioning == "prefix" else 0
+    seq = m.max_seq_len  # stage 1: <bos> pose <sep> and the first stage1_mesh_tokens of the mesh
+    if t.stage == 1:
+        seq = min(m.max_seq_len, tokenizer_from_config(cfg.tokenizer).pose_length + 2 + t.stage1_mesh_tokens)
+    tokens = t.micro_batch_size * (prefix + seq)
+    block = SAVED_PER_TOKEN[(m.conditioning, m.mlp)] * m.n_embd * tokens
+    if t.grad_checkpointing:  # every block's input, plus one block's activations recomputed in the backward pass
+        total = m.n_layer * BLOCK_INPUT * m.n_embd * tokens + block
+    else:
+        total = m.n_layer * block
+    return total / 2**30
+
+
+@pytest.mark.parametrize("path", [p for p in CONFIGS if "front3d" in p.parts and p.name.startswith("stage")],
+                         ids=lambda p: str(p.relative_to(REPO)))
+def test_front3d_configs_fit_the_activation_budget(path):
+    cfg = load_config(path)
+    assert decoder_activation_gib(cfg) < ACTIVATION_BUDGET_GIB
+    if cfg.train.stage == 2:  # without recomputation these would not fit (the reason it is on)
+        off = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, grad_checkpointing=False))
+        assert decoder_activation_gib(off) > ACTIVATION_BUDGET_GIB
+
+
+@pytest.mark.parametrize("conditioning,mlp", list(SAVED_PER_TOKEN))
+def test_saved_bytes_per_token_match_the_measurement(conditioning, mlp):
+    import torch
+
+    from pixarmesh.models.decoder import Block, DecoderSpec
+
+    d = 128
+    spec = DecoderSpec(vocab_size=16, n_layer=1, n_embd=d, n_head=4, max_seq_len=512, cond_dim=8, num_cond=16,
+                       conditioning=conditioning, mlp=mlp)
+    torch.manual_seed(0)
+    block = Block(spec)
+    ctx = torch.randn(1, 16, d) if conditioning == "cross_attention" else None
+
+    def saved_bytes(t: int) -> int:
+        seen = {}
+
+        def pack(x):
+            seen[x.untyped_storage().data_ptr()] = x.untyped_storage().nbytes()
+            return x
+
+        x = torch.randn(1, t, d, requires_grad=True)  # (B, T, C)
+        with torch.autograd.graph.saved_tensors_hooks(pack, lambda x: x), torch.autocast("cpu", dtype=torch.bfloat16):
+            block(x, ctx)
+        return sum(seen.values())
+
+    per_token = (saved_bytes(384) - saved_bytes(128)) / 256 / d  # fixed costs (bf16 weight copies) cancel
+    assert 0.9 * SAVED_PER_TOKEN[(conditioning, mlp)] < per_token <= SAVED_PER_TOKEN[(conditioning, mlp)]
