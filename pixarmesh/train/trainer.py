@@ -40,6 +40,7 @@ from torch.nn.parallel import DistributedDataParallel
 
 from pixarmesh.config import config_to_dict, save_config
 from pixarmesh.data.batching import BatchPlan, micro_batches, padding_fraction
+from pixarmesh.models.precision import autocast, autocast_dtype
 from pixarmesh.schema import Config
 from pixarmesh.train.checkpoint import CheckpointManager, load_state_into, read_weights
 from pixarmesh.train.distributed import DistInfo, cleanup_distributed, init_distributed
@@ -126,13 +127,6 @@ def _to_device(batch: dict, device: torch.device) -> dict:
     return {k: v.to(device, non_blocking=True) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
 
 
-def _autocast(cfg: Config, device: torch.device):
-    use_bf16 = cfg.train.precision == "bf16" or (cfg.train.precision == "auto" and device.type == "cuda")
-    if not use_bf16:
-        return contextlib.nullcontext()
-    return torch.autocast(device_type=device.type, dtype=torch.bfloat16)
-
-
 def _memory_mb(device: torch.device) -> float:
     if device.type == "cuda":
         return torch.cuda.max_memory_allocated(device) / 2**20
@@ -198,7 +192,7 @@ def train(cfg: Config, data: TrainingData | None = None, val_data: TrainingData 
 
     t = cfg.train
     own_dist = dist is None
-    dist = dist or init_distributed()
+    dist = dist or init_distributed(timeout_minutes=t.dist_timeout_minutes)
     run_dir = Path(t.run_dir)
     tokenizer = tokenizer or tokenizer_from_config(cfg.tokenizer)
     data = data if data is not None else _default_data(cfg, cfg.data.train_split, tokenizer)
@@ -245,28 +239,32 @@ def train(cfg: Config, data: TrainingData | None = None, val_data: TrainingData 
     batches = iter(loader)
     progress = _progress(dist, start, t.max_steps)
     mesh_head = t.mesh_head_tokens if t.mesh_head_weight != 1.0 else 0  # head loss only when it is weighted
+    amp = autocast_dtype(t.precision, dist.device)  # bf16 or None (fp32)
     try:
         for step in range(start, t.max_steps):
             t0 = time.perf_counter()
             lr = lr_at(step, t)
             set_lr(optimizer, lr)
             net.train()
-            sums = {"loss": 0.0, "pose_loss": 0.0, "mesh_loss": 0.0, **({"head_loss": 0.0} if mesh_head else {})}
-            tokens = 0
+            logged = ["loss", "pose_loss", "mesh_loss", *(["head_loss"] if mesh_head else [])]
+            # per-micro-batch means over accumulation, then the token count: summed on the device in
+            # float64 (what float() gave) and read once per step, so micro-batches never wait for the GPU
+            acc = torch.zeros(len(logged) + 1, dtype=torch.float64, device=dist.device)  # (K + 1,)
             _, micro = micro_batches(plan, step, dist.rank, lengths)
             for a in range(plan.accumulation):
                 batch = _to_device(next(batches), dist.device)
                 torch.manual_seed(micro_seed(t.seed, step, a * dist.world_size + dist.rank))
                 sync = a == plan.accumulation - 1 or not dist.distributed
-                with (contextlib.nullcontext() if sync else net.no_sync()), _autocast(cfg, dist.device):
+                with (contextlib.nullcontext() if sync else net.no_sync()), autocast(amp, dist.device):
                     out = net(batch, mesh_head=mesh_head)
                 (objective(out, t.pose_loss_weight, t.mesh_head_weight) / plan.accumulation).backward()
-                for k in sums:
-                    sums[k] += float(out[k].detach()) / plan.accumulation
-                tokens += int((batch["types"] != 0).sum())
-            grad_norm = float(torch.nn.utils.clip_grad_norm_(model.parameters(), t.grad_clip))
+                acc += torch.stack([*(out[k].detach().double() / plan.accumulation for k in logged),
+                                    (batch["types"] != 0).sum().double()])
+            norm = torch.nn.utils.clip_grad_norm_(model.parameters(), t.grad_clip)
             optimizer.step()
             optimizer.zero_grad(set_to_none=True)
+            *means, tokens, grad_norm = torch.cat([acc, norm.detach().double().reshape(1)]).tolist()  # one sync
+            sums = dict(zip(logged, means, strict=True))
             done = step + 1
             result.step = done
             scalars = {**_reduce(sums, dist), "lr": lr, "grad_norm": grad_norm,
@@ -321,10 +319,11 @@ def validate(model: torch.nn.Module, data: TrainingData, cfg: Config, dist: Dist
     """Mean loss over the first `max_batches` micro-batches of `data` (epoch 0, fixed order)."""
     model.eval()
     mb = cfg.train.micro_batch_size
+    amp = autocast_dtype(cfg.train.precision, dist.device)
     losses = []
     for start in range(0, min(len(data), max_batches * mb), mb):
         batch = data.collate([data.sample(i, 0) for i in range(start, min(len(data), start + mb))])
-        with _autocast(cfg, dist.device):
+        with autocast(amp, dist.device):
             losses.append(float(model(_to_device(batch, dist.device))["loss"]))
     return float(np.mean(losses)) if losses else float("nan")
 
@@ -347,6 +346,8 @@ def write_val_samples(model: torch.nn.Module, data: TrainingData, cfg: Config, t
                       out: Path) -> list[Path]:
     """Generate the first `train.val_samples` validation objects; write OBJs beside their GT.
 
+    Generation runs in the training precision (`train.precision`, see `models.precision`).
+
     Per object k: `{k:02d}_box_pred.obj` / `_box_gt.obj` (the pose as a box in the normalized scene
     frame) and, in stage 2, `{k:02d}_mesh_pred.obj` / `_mesh_gt.obj` (the canonical mesh). A generation
     that failed writes `{k:02d}_error.txt` with its reason instead of the prediction.
@@ -360,8 +361,10 @@ def write_val_samples(model: torch.nn.Module, data: TrainingData, cfg: Config, t
     samples = [data.sample(i, 0) for i in range(n)]
     batch = data.collate(samples)
     stage1 = cfg.train.stage == 1
-    out_objects = generate_objects(model, _to_device(batch, dist.device), tokenizer,
-                                   SamplingConfig(max_new_tokens=cfg.model.max_seq_len - 1), stage1=stage1)
+    cap = min(cfg.model.max_seq_len - 1, cfg.train.val_max_new_tokens)  # rank 0 samples while the others wait
+    with autocast(autocast_dtype(cfg.train.precision, dist.device), dist.device):
+        out_objects = generate_objects(model, _to_device(batch, dist.device), tokenizer,
+                                       SamplingConfig(max_new_tokens=cap), stage1=stage1)
     written = []
     for k, (gen, sample) in enumerate(zip(out_objects, samples, strict=True)):
         tokens = np.asarray(sample["tokens"])
