@@ -11,6 +11,8 @@ the baseline: per-object boxes), then
     out/{uid}/objects/{index:03d}_{class}.ply   canonical meshes of the ok objects
     out/{uid}/scene_normalized.glb              the scene in the normalized frame, one node per object
     out/{uid}/scene.glb                         the same in metres (gravity frame, Y up)
+    out/{uid}/scene_camera.glb                  the same in metric camera coordinates (OpenCV: x right,
+                                                y down, z forward; projects onto the image through K)
     out/{uid}/preview.png                       input image | render of the reconstruction
     out/{uid}/prediction.json                   written last (its presence marks the image done)
 
@@ -38,7 +40,7 @@ from pixarmesh.data.augment import SceneTransform, fit_scene_transform
 from pixarmesh.data.dataset import ObjectDataset, load_processed, match_pred_masks
 from pixarmesh.data.front3d import DataError, ImageRecord
 from pixarmesh.geometry.boxes import transform_points
-from pixarmesh.geometry.camera import depth_to_gravity
+from pixarmesh.geometry.camera import depth_to_gravity, gravity_from_camera
 from pixarmesh.infer.export import write_object_ply, write_scene_glb
 from pixarmesh.infer.prediction import (
     PREDICTION_FILE,
@@ -129,9 +131,10 @@ def _normalization(ds: ObjectDataset, samples: list[dict], rec: ImageRecord, dep
 
 
 def _write_image(folder: Path, rec: ImageRecord, placed: list[PlacedObject], st: SceneTransform) -> list[ObjectPrediction]:
-    """Write PLYs, both GLBs and the preview of one image; return the objects' prediction entries."""
-    objects, norm_nodes, metric_nodes, render_items = [], [], [], []
+    """Write PLYs, the three GLBs and the preview of one image; return the objects' prediction entries."""
+    objects, norm_nodes, metric_nodes, camera_nodes, render_items = [], [], [], [], []
     to_metric = np.linalg.inv(st.matrix())  # (4, 4) normalized -> gravity metres
+    to_camera = np.linalg.inv(gravity_from_camera(rec.wrd2cam_rect, rec.rect_inv))  # (4, 4) gravity -> OpenCV camera
     for p in sorted(placed, key=lambda p: p.index):
         name = f"{p.index:03d}_{class_name(p.class_id)}"
         entry = ObjectPrediction(
@@ -148,10 +151,12 @@ def _write_image(folder: Path, rec: ImageRecord, placed: list[PlacedObject], st:
             v_metric = transform_points(to_metric, v_norm)
             norm_nodes.append((name, v_norm, p.faces, p.class_id))
             metric_nodes.append((name, v_metric, p.faces, p.class_id))
+            camera_nodes.append((name, transform_points(to_camera, v_metric), p.faces, p.class_id))
             render_items.append((v_metric, p.faces, p.class_id))
         objects.append(entry)
     write_scene_glb(folder / "scene_normalized.glb", norm_nodes)
     write_scene_glb(folder / "scene.glb", metric_nodes)
+    write_scene_glb(folder / "scene_camera.glb", camera_nodes)
     h, w = rec.image.shape[:2]
     write_preview(folder / "preview.png", rec.image,
                   render_reconstruction(render_items, rec.K, rec.wrd2cam_rect, rec.rect_inv, h, w))

@@ -17,6 +17,7 @@ from pixarmesh.data.augment import SceneTransform
 from pixarmesh.data.dataset import ObjectDataset
 from pixarmesh.data.front3d import read_ply
 from pixarmesh.geometry.boxes import aabb_corners, box_corners, box_params, transform_points
+from pixarmesh.geometry.camera import gravity_from_camera
 from pixarmesh.geometry.mesh import face_key_set
 from pixarmesh.geometry.quantize import bin_size, dequantize, quantize
 from pixarmesh.infer.commands import infer
@@ -61,6 +62,8 @@ def test_overfit_model_reproduces_gt_meshes_and_boxes(overfit, tmp_path):
     rec = gt.reader.record("test", 0)
     nodes = read_glb_nodes(out / uid / "scene_normalized.glb")
     metric = read_glb_nodes(out / uid / "scene.glb")
+    camera = read_glb_nodes(out / uid / "scene_camera.glb")
+    to_camera = np.linalg.inv(gravity_from_camera(rec.wrd2cam_rect, rec.rect_inv))
     for i in range(len(gt)):
         s = gt[i]
         o = by_inst[s["inst_id"]]
@@ -84,6 +87,17 @@ def test_overfit_model_reproduces_gt_meshes_and_boxes(overfit, tmp_path):
         ob = rec.objects[o.index]
         gt_metric = transform_points(rec.wrd2cam_rect @ ob.transform, gt._mesh(ob.model_id).local_corners())
         assert np.abs(st.inverse_points(corners) - gt_metric).max() <= (step / 2) / st.scale + 1e-5
+        # metric camera coordinates: the GT box in the OpenCV frame, in front of the camera, projecting onto the mask
+        gt_camera = transform_points(to_camera, gt_metric)
+        cam_box = transform_points(to_camera, st.inverse_points(box))
+        assert np.abs(cam_box - gt_camera).max() <= step / st.scale + 1e-5
+        v_cam = camera[name][0]
+        np.testing.assert_allclose(v_cam, transform_points(to_camera, metric[name][0]), atol=1e-4)
+        assert (v_cam[:, 2] > 0).all()
+        centre = rec.K @ v_cam.mean(0)
+        r, c = int(centre[1] / centre[2]), int(centre[0] / centre[2])
+        ys, xs = np.nonzero(rec.object_mask(ob.inst_id))
+        assert ys.min() <= r <= ys.max() and xs.min() <= c <= xs.max()
     assert sorted(nodes) == sorted(f"{o.index:03d}_{o.class_name}" for o in pred.objects)
     import cv2
 
