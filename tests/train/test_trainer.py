@@ -216,3 +216,18 @@ def test_mesh_head_weight_changes_the_step_and_weight_one_is_the_plain_run(tmp_p
     first = {n: next(h for h in r.history if "loss" in h) for n, (r, _) in runs.items()}
     assert "head_loss" in first["head_w5"] and "head_loss" not in first["plain"]  # logged when weighted
     assert 0 < first["head_w5"]["head_loss"] < float("inf")
+
+
+def test_bf16_training_on_the_cpu_follows_fp32_closely_but_not_exactly(tmp_path):
+    """The GPU's bf16 autocast path, run on the CPU: the matmuls really run in bf16 (the losses differ
+    from fp32), the loss stays fp32 and the run tracks fp32 within bf16's precision."""
+    runs = {}
+    for precision in ("fp32", "bf16"):
+        cfg = tiny_cfg(tmp_path / precision, precision=precision)
+        tok, data = data_for(cfg)
+        runs[precision] = [h["loss"] for h in train(cfg, data, tokenizer=tok).history if "loss" in h]
+    a, b = np.array(runs["fp32"]), np.array(runs["bf16"])
+    assert len(a) == len(b) == 6 and np.isfinite(b).all()
+    assert not np.array_equal(a, b)
+    np.testing.assert_allclose(b, a, rtol=2e-2)
+    assert b[-1] < b[0]  # it learns
