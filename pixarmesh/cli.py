@@ -78,7 +78,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder: <rel>/<stem>.ply + .json per mesh, summary.json")
     p.add_argument("--name-from", choices=("stem", "parent"), default="stem",
                    help="name each output after the input's file stem, or its folder (3D-FUTURE's <model_id>/raw_model.obj "
-                        "-> <model_id>.ply, the name the dataset looks up; give a list file of the raw_model.obj paths)")
+                        "-> <model_id>.ply, the name the dataset looks up; with --include raw_model.obj)")
+    p.add_argument("--include", default=None, metavar="GLOB",
+                   help="only input files whose name matches GLOB (e.g. raw_model.obj)")
     p.add_argument("--workers", type=int, default=1, help="worker processes")
     p.add_argument("--max-tokens", type=int, default=None, help="reject meshes that need more tokens under any configured tokenizer")
     p.add_argument("--tokenizers", default="edgerunner,bpt", help="comma-separated tokenizers to count tokens with ('' for none)")
@@ -281,7 +283,7 @@ def _run_preprocess(args: argparse.Namespace) -> int:
     try:
         summary = run_preprocess(
             args.input, args.out, workers=args.workers, max_tokens=args.max_tokens, progress=not args.no_progress,
-            name_from=args.name_from,
+            name_from=args.name_from, include=args.include,
             tokenizers=tokenizers, tau=args.tau, hausdorff_samples=args.hausdorff_samples, **ints,
         )
     except FileNotFoundError as e:

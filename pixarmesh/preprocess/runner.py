@@ -4,14 +4,16 @@ For an input `ROOT/<rel>/<stem>.<ext>` the run writes `OUT/<rel>/<stem>.ply` (ch
 frame) and then `OUT/<rel>/<stem>.json` (its record); a mesh rejected by `max_tokens` gets only
 `OUT/<rel>/<stem>.rejected.json`. With `name_from="parent"` an output is named after the input's folder
 instead: `ROOT/<rel>/<name>/<file>.<ext>` -> `OUT/<rel>/<name>.ply`, so 3D-FUTURE's
-`<model_id>/raw_model.obj` becomes `OUT/<model_id>.ply`, the name the dataset looks up (give such a
-folder as a list of its `raw_model.obj` files: its `normalized_model.obj` would claim the same name). A mesh with either JSON is finished and skipped on a rerun. A bad
+`<model_id>/raw_model.obj` becomes `OUT/<model_id>.ply`, the name the dataset looks up (with
+`include="raw_model.obj"`: the folder's `normalized_model.obj` would claim the same name, and its
+frame is not the one the scene's transforms expect). A mesh with either JSON is finished and skipped on a rerun. A bad
 input (unreadable, empty, non-finite, no faces, or a crash while processing it) is logged and counted
 in `OUT/summary.json` and writes nothing, so a rerun tries it again. All files are written atomically.
 """
 
 from __future__ import annotations
 
+import fnmatch
 import json
 import logging
 import multiprocessing
@@ -41,10 +43,11 @@ class Job:
     rejected: str  # OUT/<rel>/<stem>.rejected.json
 
 
-def discover_inputs(inputs, out: Path | None = None) -> tuple[Path, list[Path]]:
+def discover_inputs(inputs, out: Path | None = None, include: str | None = None) -> tuple[Path, list[Path]]:
     """(root, mesh paths): a folder searched recursively, a list file (one path per line, blank lines
     and `#` comments skipped, relative paths from the list's folder), or a list of paths. Files under
-    `out` are never inputs (an output folder inside the input folder)."""
+    `out` are never inputs (an output folder inside the input folder); with `include` (a glob such as
+    "raw_model.obj") only files whose name matches it are."""
     if isinstance(inputs, (list, tuple)):
         paths = [Path(p) for p in inputs]
         root = None
@@ -61,6 +64,8 @@ def discover_inputs(inputs, out: Path | None = None) -> tuple[Path, list[Path]]:
         else:
             raise FileNotFoundError(f"{src}: input is neither a folder nor a list file")
     paths = [p.resolve() for p in paths]
+    if include is not None:
+        paths = [p for p in paths if fnmatch.fnmatch(p.name, include)]
     if out is not None:
         out_abs = Path(out).resolve()
         paths = [p for p in paths if out_abs not in p.parents]
@@ -210,17 +215,17 @@ def _log_outcome(outcome: dict) -> None:
 
 def run_preprocess(
     inputs, out, workers: int = 1, max_tokens: int | None = None, progress: bool = True, name_from: str = "stem",
-    **options
+    include: str | None = None, **options
 ) -> dict:
     """Preprocess every mesh of `inputs` (folder, list file or list of paths) into `out`; returns the
     summary (also written to `out/summary.json`). `name_from` ("stem" or "parent", see the module
-    docstring) names the outputs; `options` go to `process_mesh` (qs, targets, tau, tokenizers,
+    docstring) names the outputs; `include` keeps only inputs whose file name matches the glob; `options` go to `process_mesh` (qs, targets, tau, tokenizers,
     hausdorff_samples). Bad inputs are counted, never raised."""
     from tqdm import tqdm
 
     start = time.perf_counter()
     out = Path(out)
-    root, paths = discover_inputs(inputs, out)
+    root, paths = discover_inputs(inputs, out, include)
     jobs, failures = _jobs(root, paths, out, name_from)
     for f in failures:
         log.warning("skipped input: %s: %s", f["source"], f["reason"])
@@ -239,7 +244,7 @@ def run_preprocess(
         else:
             outcomes += _run_pool(todo, options, workers, bar)
     info = {"input": str(inputs if not isinstance(inputs, (list, tuple)) else root), "out": str(out),
-            "max_tokens": max_tokens, "workers": workers, "name_from": name_from,
+            "max_tokens": max_tokens, "workers": workers, "name_from": name_from, "include": include,
             "options": {k: (list(v) if isinstance(v, tuple) else v) for k, v in options.items()}}
     summary = _summary(outcomes, failures, skipped, time.perf_counter() - start, info)
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=1))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -166,6 +167,20 @@ def test_outputs_named_after_the_stem_or_the_parent_folder(tmp_path):
     assert load_processed(tmp_path / "parent", ids[0]).scale > 0
     with pytest.raises(DataError, match=rf"stem/{ids[0]}\.json: processed mesh record not found .*--name-from parent"):
         load_processed(tmp_path / "stem", ids[0])
+    # 3D-FUTURE's folders also hold normalized_model.obj, which would claim the same name: --include keeps it out
+    for mid in ids:
+        shutil.copy(sample_mesh_path("cube.obj"), tmp_path / "fut" / mid / "normalized_model.obj")
+    mixed = tmp_path / "mixed"
+    assert cli.main(["preprocess", str(tmp_path / "fut"), "--out", str(mixed), "--name-from", "parent", *light]) == 0
+    clash = json.loads((mixed / "summary.json").read_text())
+    assert clash["ok"] == 2 and len(clash["failures"]) == 2  # normalized_model.obj sorts first and wins: wrong
+    only = tmp_path / "only_raw"
+    assert cli.main(["preprocess", str(tmp_path / "fut"), "--out", str(only), "--name-from", "parent",
+                     "--include", "raw_model.obj", *light]) == 0
+    summary = json.loads((only / "summary.json").read_text())
+    assert summary["ok"] == 2 and summary["failures"] == [] and summary["include"] == "raw_model.obj"
+    assert {Path(json.loads((only / f"{mid}.json").read_text())["source"]).name for mid in ids} == {"raw_model.obj"}
+    assert {Path(json.loads((mixed / f"{mid}.json").read_text())["source"]).name for mid in ids} == {"normalized_model.obj"}
     root = tmp_path / "fut"
     assert _output_name(root, root / "a" / "b" / "raw_model.obj", "parent").as_posix() == "a/b"
     assert _output_name(root, root / "cube.obj", "parent").as_posix() == "fut"  # directly under the root: its folder
