@@ -1,8 +1,8 @@
 """Reader for the packed 3D-FRONT schema (and the toy world, which writes the same schema).
 
 `PackedReader(root)` opens `root/packed` (a `save_to_disk` DatasetDict, or parquet files: shards
-`[data/]<split>-00000-of-00001.parquet` as the Hub writes them, `<split>/*.parquet` or `<split>.parquet`)
-or such a folder directly, and gives per split:
+`[data/]<split>-00000-of-00001[-<hash>].parquet` as the Hub writes them, `<split>/*.parquet`, or
+`<split>[-*].parquet`) or such a folder directly, and gives per split:
 
 - `record(split, i)` -> `ImageRecord` with decoded arrays (depth in metres, panoptic class and
   instance maps, the camera, the objects; GT meshes only with `with_meshes=True`);
@@ -130,10 +130,13 @@ def _array(value, shape: tuple, what: str, where: str) -> np.ndarray:
 
 
 def _check_inst_ids(ids: list[int], where: str) -> None:
-    """`DataError` unless the instance ids of an image are distinct and in 1..MAX_INST_ID (panoptic instance = id % 1000)."""
-    bad = [i for i in ids if not 1 <= i <= MAX_INST_ID]
+    """`DataError` unless the instance ids of an image are distinct and in 0..MAX_INST_ID (panoptic instance = id % 1000).
+
+    0 is allowed: a furniture pixel's panoptic id class * 1000 is instance 0 of that class.
+    """
+    bad = [i for i in ids if not 0 <= i <= MAX_INST_ID]
     if bad:
-        raise DataError(f"{where}: inst_id {bad[0]} outside 1..{MAX_INST_ID} (the panoptic instance is id % 1000)")
+        raise DataError(f"{where}: inst_id {bad[0]} outside 0..{MAX_INST_ID} (the panoptic instance is id % 1000)")
     dup = sorted({i for i in ids if ids.count(i) > 1})
     if dup:
         raise DataError(f"{where}: inst_id {dup[0]} given to more than one object")
@@ -178,20 +181,23 @@ def _decode_image_cell(cell, where: str) -> np.ndarray:
     return a
 
 
-_SHARD = re.compile(r"^(?P<split>.+?)-\d+-of-\d+$")  # the Hub's shard names: `<split>-00000-of-00001`
-_NUMBERED = re.compile(r"^(?P<split>.+?)-\d+$")  # `<split>-00000`
+_SHARD = re.compile(r"^(?P<split>.+?)-\d+-of-\d+(-[0-9a-f]+)?$")  # the Hub's shards: `<split>-00000-of-00001[-<hash>]`
 
 
 def _parquet_split(path: Path, root: Path) -> str:
-    """The split of a parquet file under `root`: the `<split>` of a shard name (`[data/]train-00000-of-00003`),
-    else its folder (`train/part-0.parquet`), else its stem without a shard number (`train[-00000].parquet`)."""
+    """The split of a parquet file under `root`.
+
+    In the Hub's `data/` folder (or at the root) a shard name gives it (`train-00000-of-00003[-<hash>]`);
+    in any other folder the folder does (`train/part-0.parquet`, `train/data-00000-of-00002.parquet`);
+    at the root, the stem up to its first '-' (`train.parquet`, `train-00000.parquet`).
+    """
+    at_top = path.parent == root or (path.parent.name == "data" and path.parent.parent == root)
     m = _SHARD.match(path.stem)
-    if m:
+    if at_top and m:
         return m["split"]
     if path.parent != root:
         return path.parent.name
-    m = _NUMBERED.match(path.stem)
-    return m["split"] if m else path.stem
+    return path.stem.split("-")[0]
 
 
 class PackedReader:

@@ -43,7 +43,7 @@ DEPTH_MAX = 10.0  # metres at v = 0
 DEPTH_STEP = DEPTH_MAX / 255  # metres per uint8 step
 PRED_DEPTH_MAX = 20.0  # metres at v = 65535 in the 16-bit predicted depth
 
-MAX_INST_ID = 999  # object instances are 1..999: panoptic id = class * 1000 + instance
+MAX_INST_ID = 999  # object instances are 0..999: panoptic id = class * 1000 + instance
 
 MASKS_FILE = "masks.npz"
 ANNOTATIONS_FILE = "annotations.json"

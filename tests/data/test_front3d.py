@@ -40,6 +40,9 @@ def test_parquet_split_names_from_shards_folders_and_stems(toy_world, tmp_path):
         "hub": {s: f"data/{s}-00000-of-00001.parquet" for s in reader.splits},
         "folders": {s: f"{s}/part-0.parquet" for s in reader.splits},
         "stems": {s: f"{s}.parquet" for s in reader.splits},
+        "hub_hashed": {s: f"data/{s}-00000-of-00001-3f2a9c1d.parquet" for s in reader.splits},  # older push_to_hub
+        "folder_shards": {s: f"{s}/data-00000-of-00001.parquet" for s in reader.splits},  # the folder wins
+        "stem_suffix": {s: f"{s}-part1.parquet" for s in reader.splits},
     }
     for name, files in layouts.items():
         for split, rel in files.items():
@@ -53,8 +56,8 @@ def test_parquet_split_names_from_shards_folders_and_stems(toy_world, tmp_path):
 
 @pytest.mark.parametrize("edit, message", [
     (lambda ids: [ids[0]] * len(ids), "given to more than one object"),
-    (lambda ids: [i + 1000 for i in ids], "outside 1..999"),  # full panoptic ids instead of instances
-    (lambda ids: [0] + ids[1:], "outside 1..999"),
+    (lambda ids: [i + 1000 for i in ids], "outside 0..999"),  # full panoptic ids instead of instances
+    (lambda ids: [-1] + ids[1:], "outside 0..999"),
 ])
 def test_bad_inst_ids_name_the_row(toy_world, edit, message):
     reader = PackedReader(toy_world)
@@ -135,3 +138,12 @@ def test_predicted_inputs_of_another_size_name_both_sizes(toy_world, tmp_path):
     cv2.imwrite(str(path), cv2.imread(str(path), cv2.IMREAD_UNCHANGED)[:h // 2])
     with pytest.raises(DataError, match=rf"{uid}\.png: the predicted depth is {h // 2}x{w} .* image is {h}x{w}"):
         reader.pred_depth(uid, (h, w))
+
+
+def test_instance_zero_is_a_valid_id(toy_world):
+    """A furniture pixel with panoptic id class * 1000 is instance 0 of its class: not rejected."""
+    reader = PackedReader(toy_world)
+    ids = reader.object_table("train")["inst_ids"]
+    row = next(r for r in range(len(ids)) if 0 not in ids[r])
+    ids[row] = [0] + ids[row][1:]
+    assert reader.record("train", row).objects[0].inst_id == 0
