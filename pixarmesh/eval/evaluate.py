@@ -5,7 +5,8 @@ with a warning, and the result records which): every GT object whose panoptic ma
 `min_mask_area` pixels (the reference script's rule; the others are counted as skipped) is scored
 at the object level against the prediction standing for it (same `inst_id`); a GT object without an
 ok prediction is a failure, scored as a collapsed prediction (see `protocol.py`). Coverage counts
-every visible GT object of every evaluated image. Per image of the scene subset (`meta/test_scene.jsonl`,
+every visible GT object of every evaluated image. An image whose GT the reader rejects (a `DataError`,
+e.g. duplicate instance ids) is not scored; it is listed with its reason and counted in the protocol. Per image of the scene subset (`meta/test_scene.jsonl`,
 else every image): the composed scene (every ok prediction, placed in the gravity frame) against the
 GT scene (every GT object placed by `wrd2cam_rect @ transform`): CD, CD-S, F-score; layout box IoU
 with Hungarian matching of every predicted box (an ok object's placed mesh box, or the box fit of a
@@ -116,8 +117,15 @@ def evaluate_predictions(predictions: str | Path | PredictionSet, data_root: str
         from tqdm import tqdm
 
         bar = tqdm(total=len(uids), desc=f"eval {preds.root.name}", unit="image")
+    gt_unreadable: dict[str, str] = {}  # uid -> why the reader rejects the image's GT (not scored)
     for n, uid in enumerate(uids):
-        gt = _gt_objects(reader, split, uid)
+        try:
+            gt = _gt_objects(reader, split, uid)
+        except DataError as e:
+            gt_unreadable[uid] = str(e)
+            if bar is not None:
+                bar.update(1)
+            continue
         pred = preds.images.get(uid)
         matched = _match(pred)
         gt_total += len(gt)
@@ -173,11 +181,13 @@ def evaluate_predictions(predictions: str | Path | PredictionSet, data_root: str
         "objects_predicted": gt_covered,
         "failures": failures,
         "unreadable_images": preds.unreadable,
+        "unreadable_gt_images": gt_unreadable,
         "faces_per_scene": _mean(scene_rows, "faces"),
         "vertices_per_scene": _mean(scene_rows, "vertices"),
         "seconds_per_scene": _mean(scene_rows, "seconds"),
         "protocol": {**dataclasses.asdict(cfg), "split": split, "object_subset": obj_subset,
-                     "scene_subset": scene_subset, "object_images": len(obj_uids),
+                     "scene_subset": scene_subset, "gt_unreadable_images": len(gt_unreadable),
+                     "object_images": len(obj_uids),
                      "scene_images": len(scene_uids)},
         "eval_seconds": time.perf_counter() - t0,
         "per_object": object_rows,

@@ -34,12 +34,14 @@ def protocol_line(protocol: dict) -> str:
     skip = "failed objects DROPPED from the averages (reference rule)" if p.get("skip_failed") else \
         "failed objects scored, not dropped"
     subsets = " / ".join(p.get(k) or "the whole split" for k in ("object_subset", "scene_subset"))
+    n_bad = p.get("gt_unreadable_images") or 0
+    unreadable = f"; {n_bad} with GT the reader rejects, NOT scored" if n_bad else ""
     small = (f"objects with masks under {p['min_mask_area']} px not scored" if p.get("min_mask_area")
              else "every visible object scored")
     return (f"Protocol: {p['points_per_mesh']} points per mesh, alignment {p['restarts']} restarts x "
             f"{p['object_steps']}/{p['scene_steps']} steps (object/scene) on {p['fit_points']} points, F-score at "
             f"{p['f_threshold']} (squared distance); {p['object_images']} object / {p['scene_images']} scene images "
-            f"({subsets}); {small}; {skip}.")
+            f"({subsets}{unreadable}); {small}; {skip}.")
 
 
 def markdown_tables(runs: list[dict]) -> str:

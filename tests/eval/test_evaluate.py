@@ -194,3 +194,26 @@ def test_a_missing_subset_file_warns_and_is_recorded(toy_world, tmp_path):
         res = evaluate_predictions(tmp_path / "pred", root, SMALL)
     assert res["protocol"]["object_subset"] is None and res["protocol"]["scene_subset"] == "meta/test_scene.jsonl"
     assert "(the whole split / meta/test_scene.jsonl)" in protocol_line(res["protocol"])
+
+
+def test_an_image_whose_gt_the_reader_rejects_is_listed_not_fatal(toy_world, tmp_path, monkeypatch):
+    from pixarmesh.data.front3d import DataError
+
+    written = write_perfect_predictions(toy_world, tmp_path / "pred")
+    good = evaluate_predictions(tmp_path / "pred", toy_world, SMALL)
+    bad_uid, bad_objects = written[0]
+    record = PackedReader.record
+
+    def rejecting(self, split, index, with_meshes=False):
+        rec = record(self, split, index, with_meshes)
+        if rec.uid == bad_uid:
+            raise DataError(f"x [test] row {index}: inst_id 3 given to more than one object")
+        return rec
+
+    monkeypatch.setattr(PackedReader, "record", rejecting)
+    res = evaluate_predictions(tmp_path / "pred", toy_world, SMALL)
+    assert list(res["unreadable_gt_images"]) == [bad_uid] and "more than one object" in res["unreadable_gt_images"][bad_uid]
+    assert res["objects_expected"] == good["objects_expected"] - len(bad_objects)
+    assert res["protocol"]["gt_unreadable_images"] == 1
+    assert "1 with GT the reader rejects, NOT scored" in protocol_line(res["protocol"])
+    assert "NOT scored" not in protocol_line(good["protocol"])
