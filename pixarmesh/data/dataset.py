@@ -23,8 +23,8 @@ dropped when the index is built and counted in `skipped`; so are the objects of 
 
 With `targets=False` (inference) there is one sample per predicted mask (data.masks = "pred", no GT
 matching: `inst_id` -1, plus `pred_index` and `score`) or per visible GT object (one with pixels of a
-furniture class, the rule evaluation uses; the others are counted as "not visible", per row in
-`not_visible`); no processed meshes are needed, `tokens` is just `<bos>` and `corners` are NaN.
+furniture class, the rule evaluation uses; the others are counted as "not visible", their positions
+per row in `not_visible`); no processed meshes are needed, `tokens` is just `<bos>` and `corners` are NaN.
 """
 
 from __future__ import annotations
@@ -150,7 +150,7 @@ class ObjectDataset:
         self._ray_cache: dict = {}
         self._cache_images = cache_images
         self.skipped: Counter = Counter()
-        self.not_visible: Counter = Counter()  # row -> GT objects without a visible pixel (inference, GT masks)
+        self.not_visible: dict[int, list[int]] = {}  # row -> positions of its GT objects no pixel shows (inference, GT masks)
         self.items: list[tuple[int, int]] = []  # (row, object position in the row | predicted mask index)
         self._build_index() if targets else self._build_inference_index()
 
@@ -219,8 +219,8 @@ class ObjectDataset:
                 self.skipped["bad image"] += 1
                 continue
             if self.data.masks == "gt" and len(masks) < len(rec.objects):
-                self.not_visible[row] = len(rec.objects) - len(masks)
-                self.skipped["not visible"] += self.not_visible[row]
+                self.not_visible[row] = [k for k in range(len(rec.objects)) if k not in masks]
+                self.skipped["not visible"] += len(self.not_visible[row])
             valid = np.isfinite(depth) & (depth > 0)
             for k, m in masks.items():
                 if int((erode3x3(m) & valid).sum()) < self.data.min_object_points:

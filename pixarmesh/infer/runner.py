@@ -238,8 +238,9 @@ def check_resumable(out: str | Path, want: dict) -> dict[str, ImagePrediction]:
 
     `want` comes from `run_settings`.
     Compared: method, inputs, box growth and, when the file records them (files written before
-    settings were recorded do not), the predictor's other settings: the model's weights digest and
-    sampling options, the baseline's fitting options. Unreadable files are left out (to be redone).
+    settings were recorded do not), the predictor's other settings: the model's weights digest,
+    sampling options and precision (fp32 in files from before it was recorded), the baseline's
+    fitting options. Unreadable files are left out (to be redone).
     """
     finished = {}
     for path in sorted(Path(out).glob(f"*/{PREDICTION_FILE}")):
@@ -248,8 +249,11 @@ def check_resumable(out: str | Path, want: dict) -> dict[str, ImagePrediction]:
         except PredictionError as e:
             log.warning("redoing %s: %s", path.parent.name, e)
             continue
+        settings = found.settings
+        if settings is not None and "precision" in (want.get("settings") or {}) and "precision" not in settings:
+            settings = {**settings, "precision": "fp32"}  # files from before it was recorded: generation ran in fp32
         have = {"method": found.method, "inputs": dict(found.inputs), "grow_boxes": found.grow_boxes,
-                "settings": found.settings}
+                "settings": settings}
         keys = [k for k in want if k != "settings" or found.settings is not None]
         diff = [f"{k} {have[k]!r} (this run: {want[k]!r})" for k in keys if have[k] != want[k]]
         if diff:
@@ -284,7 +288,8 @@ def run_inference(predictor, cfg, split: str, out: str | Path, subset: list[str]
         if uid in finished:
             preds.append(finished[uid])
             counts["skipped"] += 1
-            not_visible += ds.not_visible[row]
+            listed = {o.index for o in finished[uid].objects}  # files from before the rule list them as failed
+            not_visible += sum(k not in listed for k in ds.not_visible.get(row, []))
             continue
         try:
             pred = _predict_image(predictor, ds, row, by_row.get(row, []), split, inputs, folder)
@@ -296,7 +301,7 @@ def run_inference(predictor, cfg, split: str, out: str | Path, subset: list[str]
             continue
         counts["done"] += 1
         preds.append(pred)
-        not_visible += ds.not_visible[row]
+        not_visible += len(ds.not_visible.get(row, []))
     if wanted is not None:
         missing = wanted - set(uids)
         counts["not_in_split"] = len(missing)

@@ -196,10 +196,20 @@ def test_objects_not_in_view_are_left_out_not_failed(baseline_run, tmp_path):
     uid = reader.object_table("test")["uid"][0]
     assert 999 in PackedReader(world).object_table("test")["inst_ids"][0]
     ds = ObjectDataset(inference_config(None, world, "gt", "gt"), "test", targets=False)
-    assert ds.skipped["not visible"] == 1 and ds.not_visible[0] == 1
+    hidden = len(PackedReader(world).object_table("test")["inst_ids"][0]) - 1  # the copy's position
+    assert ds.skipped["not visible"] == 1 and ds.not_visible == {0: [hidden]}
     summary = baseline(str(world), str(tmp_path / "pred"))
     full = read_prediction(out / uid)
     pred = read_prediction(tmp_path / "pred" / uid)
     assert [o.inst_id for o in pred.objects] == [o.inst_id for o in full.objects]  # no entry for 999
     assert summary["objects"]["not_visible"] == 1
     assert summary["objects"]["failed_reasons"] == json.loads((out / "summary.json").read_text())["objects"]["failed_reasons"]
+    assert baseline(str(world), str(tmp_path / "pred"))["objects"]["not_visible"] == 1  # resumed: still counted once
+    # a file from before the rule listed the hidden object as failed: resumed, it counts as failed only
+    doc = json.loads((tmp_path / "pred" / uid / "prediction.json").read_text())
+    doc["objects"].append({**doc["objects"][0], "index": hidden, "inst_id": 999, "status": "failed",
+                           "error": "too few valid points (< data.min_object_points = 64)", "corners": None,
+                           "transform": None, "mesh": None, "faces": 0, "vertices": 0, "tokens": 0})
+    (tmp_path / "pred" / uid / "prediction.json").write_text(json.dumps(doc))
+    old = baseline(str(world), str(tmp_path / "pred"))
+    assert old["objects"]["not_visible"] == 0 and old["objects"]["failed"] == summary["objects"]["failed"] + 1

@@ -110,8 +110,24 @@ def test_overfit_model_reproduces_gt_meshes_and_boxes(overfit, tmp_path):
     assert (again["images"]["done"], again["images"]["skipped"]) == (0, 1)
     assert (out / uid / "prediction.json").stat().st_mtime_ns == stamp and again["coverage"] == 1.0
 
-    # ... but not into predictions made with other weights or other sampling: those are refused, untouched
+    # files from before the precision was recorded ran in fp32: they resume; a bf16 file does not (on the CPU)
     import shutil
+
+    for recorded, resumes in ((None, True), ("bf16", False)):
+        copy = tmp_path / f"recorded_{recorded}"
+        shutil.copytree(out, copy)
+        doc = json.loads((copy / uid / "prediction.json").read_text())
+        assert doc["settings"].pop("precision") == "fp32"
+        if recorded:
+            doc["settings"]["precision"] = recorded
+        (copy / uid / "prediction.json").write_text(json.dumps(doc))
+        if resumes:
+            assert infer(str(run), str(root), str(copy), gt_face_counts=True, max_new_tokens=CAP)["images"]["skipped"] == 1
+        else:
+            with pytest.raises(ValueError, match=r"other settings: settings .*'precision': 'bf16'"):
+                infer(str(run), str(root), str(copy), gt_face_counts=True, max_new_tokens=CAP)
+
+    # ... but not into predictions made with other weights or other sampling: those are refused, untouched
 
     import torch
 
