@@ -6,7 +6,7 @@ real data can differ in ways no error message would catch (a camera-centred `wrd
 
 - frames: the object's masked depth points, back-projected to the gravity frame (DESIGN §3), lie on
   its GT mesh placed by `wrd2cam_rect @ transforms[i]` (median point-to-mesh distance per object;
-  the toy world gives about one uint8 depth step, a different convention tens of centimetres);
+  the toy world gives about 5 mm, a different convention tens of centimetres);
 - bounds: each object's `bounds` equals its mesh's AABB (training boxes come from the mesh,
   evaluation's layout boxes from `bounds`);
 - mirrored instances: a local -> world transform with a negative determinant (a box target cannot
@@ -18,6 +18,7 @@ And once: the evaluation subset files of the test split exist and name images of
 
 from __future__ import annotations
 
+import re
 from collections import Counter
 from collections.abc import Iterable
 
@@ -52,7 +53,7 @@ def check_records(records: Iterable[ImageRecord | DataError]) -> dict:
     for rec in records:
         rows += 1
         if isinstance(rec, DataError):
-            rejected[str(rec).split(": ", 1)[-1]] += 1
+            rejected[re.sub(r"\d+", "N", str(rec).split(": ", 1)[-1])] += 1  # the reason, ids and sizes as N
             continue
         for o in rec.objects:
             objects += 1
@@ -86,16 +87,11 @@ def check_records(records: Iterable[ImageRecord | DataError]) -> dict:
 
 def _subset_check(reader: PackedReader, split: str) -> dict:
     out = {"ok": True, "files": {}}
-    uids = set(reader.object_table(split)["uid"])
     for name in (f"{split}_obj", f"{split}_scene"):
         try:
-            wanted = [s["image_id"] for s in reader.eval_subset(name)]
+            out["files"][name] = f"{len(reader.subset_uids(split, name))} images"
         except DataError as e:
             out["ok"], out["files"][name] = False, str(e)
-            continue
-        missing = [u for u in wanted if u not in uids]
-        out["ok"] &= not missing
-        out["files"][name] = f"{len(wanted)} images" + (f", {len(missing)} not in split {split!r}" if missing else "")
     return out
 
 

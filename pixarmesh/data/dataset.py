@@ -241,10 +241,14 @@ class ObjectDataset:
         return {k: rec.object_mask(o.inst_id) for k, o in enumerate(rec.objects)
                 if is_object_class(rec.object_class(o.inst_id))}
 
+    def _annotation(self, rec: ImageRecord, k: int) -> dict:
+        """The annotation of predicted mask `k` of the image (class_id, score, ...)."""
+        return next(o for o in self.reader.pred_masks(rec.uid).objects if o["index"] == k)
+
     def inference_class(self, rec: ImageRecord, k: int) -> int:
         """The class of inference object key `k`: its predicted mask's annotation, or the GT object's panoptic class."""
         if self.data.masks == "pred":
-            return next(o for o in self.reader.pred_masks(rec.uid).objects if o["index"] == k)["class_id"]
+            return self._annotation(rec, k)["class_id"]
         return rec.object_class(rec.objects[k].inst_id)
 
     def _row_masks(self, rec: ImageRecord) -> dict[int, np.ndarray]:
@@ -383,7 +387,7 @@ class ObjectDataset:
         out = {"corners": np.full((8, 3), np.nan, np.float32), "num_faces": 0,
                "tokens": np.array([self.tok.bos_id], np.int64), "types": np.array([TokenType.BOS], np.int8)}
         if self.data.masks == "pred":
-            ann = next(o for o in self.reader.pred_masks(rec.uid).objects if o["index"] == k)
+            ann = self._annotation(rec, k)
             return {**out, "inst_id": -1, "class_id": ann["class_id"], "model_id": "", "pred_index": k,
                     "score": ann["score"]}
         ob = rec.objects[k]

@@ -332,9 +332,23 @@ class PackedReader:
             raise DataError(f"{self.packed_path} [{split}]: no image {uid!r}") from None
 
     # --- side files -------------------------------------------------------------------------------
+    def subset_path(self, name: str) -> Path:
+        """`meta/<name>.jsonl` of the dataset root (e.g. name "test_obj")."""
+        return self.root / "meta" / f"{name}.jsonl"
+
+    def subset_uids(self, split: str, name: str) -> list[str]:
+        """The image ids of `meta/<name>.jsonl`, every one an image of `split` (else `DataError` naming the file)."""
+        wanted = [s["image_id"] for s in self.eval_subset(name)]
+        uids = set(self.object_table(split)["uid"])
+        missing = [u for u in wanted if u not in uids]
+        if missing:
+            raise DataError(f"{self.subset_path(name)}: {len(missing)} image(s) not in split {split!r}, "
+                            f"e.g. {missing[0]!r}")
+        return wanted
+
     def eval_subset(self, name: str) -> list[dict]:
         """Lines of `meta/<name>.jsonl` (e.g. "test_obj", "test_scene"): {"image_id", "width", "height"}."""
-        path = self.root / "meta" / f"{name}.jsonl"
+        path = self.subset_path(name)
         if not path.is_file():
             raise DataError(f"{path}: evaluation subset file not found")
         out = []

@@ -66,17 +66,12 @@ def _gt_objects(reader: PackedReader, split: str, uid: str) -> list[GTObject]:
 
 def _subset(reader: PackedReader, split: str, name: str) -> tuple[list[str], str | None]:
     """(image uids, the subset file used; None: the file is missing and every image of the split is used)."""
-    uids = reader.object_table(split)["uid"]
-    try:
-        wanted = [s["image_id"] for s in reader.eval_subset(name)]
-    except DataError as e:
-        warnings.warn(f"{e}: evaluating every image of split {split!r} instead", stacklevel=3)
-        return list(uids), None
-    missing = [u for u in wanted if u not in uids]
-    if missing:
-        raise DataError(f"{reader.root}/meta/{name}.jsonl: {len(missing)} image(s) not in split {split!r}, "
-                        f"e.g. {missing[0]!r}")
-    return wanted, f"meta/{name}.jsonl"
+    path = reader.subset_path(name)
+    if not path.is_file():
+        warnings.warn(f"{path}: evaluation subset file not found: evaluating every image of split {split!r} instead",
+                      stacklevel=3)
+        return list(reader.object_table(split)["uid"]), None
+    return reader.subset_uids(split, name), f"meta/{name}.jsonl"
 
 
 def _mean(rows: list[dict], key: str) -> float | None:

@@ -43,13 +43,15 @@ def test_each_convention_break_is_caught(toy_world):
     first = broken[0].objects[0]
     first.transform[:3, 0] *= -1  # a mirrored instance
     broken[0].objects[1].bounds = broken[0].objects[1].bounds + [[-0.05, 0, 0], [0.05, 0, 0]]  # loose bounds
-    report = check_records([*broken, DataError("x.parquet [train] row 3: duplicate inst_id 2")])
+    rejected = [DataError("x/packed [train] row 3: inst_id 2 given to more than one object"),
+                DataError("x/packed [train] row 7: inst_id 5 given to more than one object")]
+    report = check_records([*broken, *rejected])
     c = report["checks"]
     assert c["mirrored"] == {"ok": False, "objects": 1}
     assert not c["bounds"]["ok"] and c["bounds"]["objects_off"] == 1
     assert abs(c["bounds"]["max_error"] - 0.05) < BOUNDS_TOLERANCE
-    assert c["rejected_rows"] == {"ok": False, "rows": 1, "reasons": {"duplicate inst_id 2": 1}}
-    assert report["rows"] == len(good) + 1
+    assert c["rejected_rows"] == {"ok": False, "rows": 2, "reasons": {"inst_id N given to more than one object": 2}}
+    assert report["rows"] == len(good) + 2
 
 
 def test_cli_prints_the_checks_writes_json_and_exits_by_result(toy_world, tmp_path):
