@@ -116,7 +116,11 @@ def generate_tokens(decoder: Decoder, cond: torch.Tensor, bos_id: int, grammar=N
     length = torch.full((b,), p, dtype=torch.long, device=device)
     finished = torch.zeros(b, dtype=torch.bool, device=device)
     rows = torch.arange(b, device=device)  # original index of each row still in the batch
-    alive = torch.ones(b, dtype=torch.bool, device=device)  # (B_live,) not done yet (checked on the host every sync_every steps)
+    # (B_live,) per row of the batch: not done yet (found on the host every sync_every steps), its
+    # length and whether it finished; written to `length` / `finished` at each check and at the end
+    alive = torch.ones(b, dtype=torch.bool, device=device)
+    end = length.clone()
+    fin = finished.clone()
     if grammar is not None:
         bad = torch.zeros(p, b, dtype=torch.bool, device=device)  # (P, B) forced tokens the grammar rejects
         for j in range(p):
@@ -138,11 +142,12 @@ def generate_tokens(decoder: Decoder, cond: torch.Tensor, bos_id: int, grammar=N
         logits = logits.float()
         if grammar is not None:
             logits = logits.masked_fill(~allowed[state], float("-inf"))
-        # rows done since the last check ride along until it; any finite logits keep their (discarded) draw valid
-        logits = logits.masked_fill(~alive[:, None], 0.0)
+            # rows done since the last check ride along until it (their tokens land past their end and are
+            # never read); finite logits keep their draw valid in the dead state
+            logits = logits.masked_fill(~alive[:, None], 0.0)
         tok = _choose(logits, s, gen)  # (B_live,)
-        out[rows, step] = torch.where(alive, tok, out[rows, step])
-        length[rows] = torch.where(alive, step + 1, length[rows])
+        out[rows, step] = tok
+        end = torch.where(alive, step + 1, end)
         if grammar is not None:
             state = next_state[state, tok]
             done = accepting[state] | stuck[state]  # a stuck row ends unfinished
@@ -150,16 +155,17 @@ def generate_tokens(decoder: Decoder, cond: torch.Tensor, bos_id: int, grammar=N
             done = (tok[:, None] == stop).any(-1) if stop.numel() else torch.zeros_like(tok, dtype=torch.bool)
         ok = done if grammar is None else accepting[state]
         if step == cap:
-            finished[rows] |= alive & ok
+            fin |= alive & ok
             break
-        finished[rows] |= alive & done & ok
+        fin |= alive & done & ok
         alive = alive & ~done
         if (step - p + 1) % s.sync_every == 0:  # the only host sync of the loop
+            length[rows], finished[rows] = end, fin
             keep = alive.nonzero()[:, 0]
             if keep.numel() == 0:
                 break
             if keep.numel() < alive.numel():
-                rows, tok, alive = rows[keep], tok[keep], alive[keep]
+                rows, tok, alive, end, fin = rows[keep], tok[keep], alive[keep], end[keep], fin[keep]
                 cond = cond[keep]
                 faces = faces[keep] if faces is not None else None
                 if grammar is not None:
@@ -174,6 +180,7 @@ def generate_tokens(decoder: Decoder, cond: torch.Tensor, bos_id: int, grammar=N
             seq = torch.cat([seq, tok[:, None]], dim=1)
             logits = decoder(seq, cond, num_faces=faces)[0][:, -1]
 
+    length[rows], finished[rows] = end, fin
     out, length, finished = out.cpu().numpy(), length.cpu().numpy(), finished.cpu().numpy()
     return [{"tokens": out[i, : length[i]].copy(), "finished": bool(finished[i])} for i in range(b)]
 
