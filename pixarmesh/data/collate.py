@@ -2,11 +2,11 @@
 
 `collate_objects(samples, pad_id)` returns a dict of tensors (sample images are (H, W, 3) uint8): B objects drawn from I images;
 objects whose sample carries the same `image_key` (same image, seed, epoch and augmentation) share
-one entry of `images`, `scene_points`, `scene_uv` and `normalization`:
+one entry of `images`, `scene_points`, `scene_uv` (`scene_normals`) and `normalization`:
 
 - `images` (I, 3, H, W) float32, `image_index` (B,) int64;
 - `object_points` (B, N, 3), `object_uv` (B, N, 2), `object_normals` (B, N, 3) when present;
-- `scene_points` (I, M, 3), `scene_uv` (I, M, 2);
+- `scene_points` (I, M, 3), `scene_uv` (I, M, 2), `scene_normals` (I, M, 3) when present;
 - `tokens` (B, T) int64 right-padded with `pad_id`, `types` (B, T) int8 (`TokenType.PAD` where padded),
   `attention_mask` (B, T) bool (True on real tokens), `num_faces` (B,) int64, `corners` (B, 8, 3);
 - lists `uid`, `inst_id`, `class_id`, `model_id` (per object) and `normalization` (per image:
@@ -64,4 +64,6 @@ def collate_objects(samples: list[dict], pad_id: int) -> dict:
     }
     if all("object_normals" in s for s in samples):
         batch["object_normals"] = torch.from_numpy(np.stack([s["object_normals"] for s in samples]).astype(np.float32))
+    if all("scene_normals" in s for s in firsts):
+        batch["scene_normals"] = torch.from_numpy(np.stack([s["scene_normals"] for s in firsts]).astype(np.float32))
     return batch

@@ -5,7 +5,7 @@ gravity-aligned scene frame (Y up; `augment.SceneTransform`):
 
 - `object_points` (N, 3): the object's 3 x 3-eroded mask ∩ valid depth, back-projected, N = data.object_points,
   with `object_uv` (N, 2) for `grid_sample(align_corners=False)` on the padded image and, with
-  data.point_normals, `object_normals` (N, 3) estimated from the depth map;
+  data.point_normals, `object_normals` (N, 3) estimated from the depth map (and `scene_normals` (M, 3));
 - `scene_points` (M, 3) / `scene_uv` (M, 2): all valid depth pixels of the image, M = data.scene_points;
 - `corners` (8, 3): the canonical mesh's AABB corners mapped canonical -> local (record centre / scale)
   -> world (transforms[i]) -> gravity (wrd2cam_rect) -> normalized;
@@ -109,6 +109,7 @@ class _ImageState:
     scene_points: np.ndarray  # (M, 3) float32
     scene_uv: np.ndarray  # (M, 2) float32
     pred_masks: dict[int, np.ndarray] | None  # key -> mask (H, W) bool (matched / inference masks); None: GT masks
+    scene_normals: np.ndarray | None = None  # (M, 3) float32 normals of the scene points (data.point_normals)
 
     def points_at(self, flat: np.ndarray) -> np.ndarray:
         """(N, 3) float32 normalized points of the pixels with flat ids `flat` (N,)."""
@@ -343,6 +344,8 @@ class ObjectDataset:
             pred = self._row_masks(rec)
         state = _ImageState(rec, st, planes, valid, normals, None, uv_for_grid_sample(pix, h, w), pred)
         state.scene_points = state.points_at(pick)
+        if normals is not None:
+            state.scene_normals = normals.reshape(-1, 3)[pick]
         self._images[key] = state
         while len(self._images) > self._cache_images:
             self._images.popitem(last=False)
@@ -417,7 +420,8 @@ class ObjectDataset:
             sample.update(self._targets(state, k))
         else:
             sample.update(self._no_targets(rec, k))
-        if state.normals is not None:
+        if state.normals is not None:  # the scene points carry theirs too: one encoder reads both
             sample["object_normals"] = state.normals.reshape(-1, 3)[pick]
+            sample["scene_normals"] = state.scene_normals
         return sample
 

@@ -75,7 +75,10 @@ class PixARMesh(nn.Module):
             return z
         n_img = batch["scene_points"].shape[0]
         scene_index = torch.arange(n_img, device=index.device)
-        z_scene = self.point_encoder(batch["scene_points"].to(dtype), batch.get("scene_normals"), feat,
+        scene_normals = batch.get("scene_normals") if self.point_normals else None
+        if self.point_normals and scene_normals is None:  # the shared encoder must see the scene as it sees objects
+            raise ValueError("the model expects scene_normals (data.point_normals is on) but the batch has none")
+        z_scene = self.point_encoder(batch["scene_points"].to(dtype), scene_normals, feat,
                                      scene_index, batch.get("scene_uv"))  # (I, L, D)
         return self.context(z, z_scene, index)
 

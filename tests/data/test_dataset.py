@@ -78,6 +78,8 @@ def test_augmented_points_lie_on_their_mesh_and_inside_their_box(processed_toy_w
         dots = np.abs(np.einsum("ij,ij->i", s["object_normals"], fn))
         assert np.median(dots) > 0.9
         np.testing.assert_allclose(np.linalg.norm(s["object_normals"], axis=1), 1, atol=1e-5)
+        assert s["scene_normals"].shape == s["scene_points"].shape
+        np.testing.assert_allclose(np.linalg.norm(s["scene_normals"], axis=1), 1, atol=1e-5)
         assert np.abs(s["scene_points"]).max() <= 1.0 + 1e-6  # the shift is clipped inside [-1, 1]
         yaws.add(round(s["normalization"]["yaw"], 6))
     assert len(yaws) > 1 and max(abs(y) for y in yaws) <= np.deg2rad(45)

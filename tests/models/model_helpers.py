@@ -124,4 +124,6 @@ def synthetic_batch(tok: MeshTokenizer, objects_per_image=(2, 1), points=64, sce
     if normals:
         n = torch.randn(b, points, 3, generator=g)
         batch["object_normals"] = (n / n.norm(dim=-1, keepdim=True)).to(dtype)
+        n = torch.randn(n_img, scene_points, 3, generator=g)
+        batch["scene_normals"] = (n / n.norm(dim=-1, keepdim=True)).to(dtype)
     return batch

@@ -130,17 +130,20 @@ def test_switches_add_and_remove_exactly_their_parameters():
     assert build_model(tiny_config(image_features=False), SoupTokenizer()).image_encoder is None
 
 
-def test_normals_widen_the_input_and_scene_points_go_without():
+def test_normals_widen_the_input_for_objects_and_scene_alike():
     tok = SoupTokenizer()
     cfg = tiny_config()
     cfg.data.point_normals = True
-    model = build_model(cfg, tok)
+    model = build_model(cfg, tok).eval()
     assert model.point_encoder.input_proj.in_features == 54
     batch = synthetic_batch(tok, normals=True)
-    assert torch.isfinite(model(batch)["loss"])
-    del batch["object_normals"]
-    with pytest.raises(ValueError, match="object_normals"):
-        model(batch)
+    loss = model(batch)["loss"]
+    assert torch.isfinite(loss)
+    flipped = {**batch, "scene_normals": -batch["scene_normals"]}  # the scene's normals reach the context
+    assert not torch.equal(model(flipped)["loss"], loss)
+    for key in ("object_normals", "scene_normals"):
+        with pytest.raises(ValueError, match=key):
+            model({k: v for k, v in batch.items() if k != key})
 
 
 def test_stage1_batch_has_only_pose_loss_and_objects_see_their_own_image():
