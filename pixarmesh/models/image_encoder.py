@@ -90,10 +90,15 @@ class ImageEncoder(nn.Module):
                 self.model = Dinov2WithRegistersModel(cfg)
         else:
             try:
-                self.model = Dinov2WithRegistersModel.from_pretrained(spec)
+                self.model, info = Dinov2WithRegistersModel.from_pretrained(spec, output_loading_info=True)
             except OSError as e:
                 raise OSError(f"image_encoder {spec!r}: cannot load DINOv2 weights ({e}); give a local "
                               f"folder holding config.json and the weights") from None
+            kind = self.model.config.model_type
+            if kind != "dinov2_with_registers" or info["missing_keys"]:
+                # e.g. a plain DINOv2 checkpoint: its register tokens would be drawn at random, per process
+                raise ValueError(f"image_encoder {spec!r} is not a DINOv2-with-registers checkpoint (model_type "
+                                 f"{kind!r}; weights missing: {sorted(info['missing_keys'])[:3]})")
         if self.model.config.hidden_size != channels:
             raise ValueError(f"image_encoder {spec!r} has {self.model.config.hidden_size} channels but "
                              f"model.image_channels is {channels}")

@@ -161,3 +161,16 @@ def test_stage1_batch_has_only_pose_loss_and_objects_see_their_own_image():
     z2 = model.encode(batch)
     assert not torch.allclose(z[2], z2[2])
     torch.testing.assert_close(z[:2], z2[:2])
+
+
+def test_image_encoder_loads_a_saved_dinov2_with_registers_and_rejects_a_plain_one(tmp_path):
+    from transformers import Dinov2Config, Dinov2Model
+
+    enc = ImageEncoder("random", 32)
+    enc.model.save_pretrained(tmp_path / "reg")
+    images = torch.rand(1, 3, 56, 56)
+    torch.testing.assert_close(ImageEncoder(str(tmp_path / "reg"), 32)(images), enc(images))
+    Dinov2Model(Dinov2Config(hidden_size=32, num_hidden_layers=1, num_attention_heads=2, patch_size=14,
+                             image_size=56)).save_pretrained(tmp_path / "plain")
+    with pytest.raises(ValueError, match="not a DINOv2-with-registers checkpoint"):
+        ImageEncoder(str(tmp_path / "plain"), 32)
