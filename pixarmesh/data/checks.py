@@ -26,22 +26,14 @@ import numpy as np
 
 from pixarmesh.data.front3d import DataError, ImageRecord, PackedReader
 from pixarmesh.geometry.camera import depth_to_gravity, object_to_gravity
+from pixarmesh.geometry.distance import point_mesh_distance
 
-__all__ = ["distance_to_mesh", "check_records", "check_dataset", "format_report",
+__all__ = ["check_records", "check_dataset", "format_report",
            "FRAME_TOLERANCE", "BOUNDS_TOLERANCE", "MIN_POINTS"]
 
 FRAME_TOLERANCE = 0.05  # metres: median depth-point-to-mesh distance above which the frames are suspect
 BOUNDS_TOLERANCE = 1e-3  # local units: largest |bounds - mesh AABB| accepted
 MIN_POINTS = 20  # masked depth points an object needs for the frame check
-
-
-def distance_to_mesh(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(N,) unsigned distances of points (N, 3) to a triangle mesh (open3d ray-casting scene)."""
-    import open3d as o3d
-
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(np.asarray(vertices, np.float32), np.asarray(faces, np.uint32))
-    return scene.compute_distance(np.asarray(points, np.float32)).numpy()
 
 
 def check_records(records: Iterable[ImageRecord | DataError]) -> dict:
@@ -69,7 +61,7 @@ def check_records(records: Iterable[ImageRecord | DataError]) -> dict:
             pts, _ = depth_to_gravity(rec.depth, rec.K, rec.wrd2cam_rect, rec.rect_inv, mask)
             if len(pts) < MIN_POINTS or len(o.faces) == 0:
                 continue
-            d = float(np.median(distance_to_mesh(pts, object_to_gravity(v, o.transform, rec.wrd2cam_rect), o.faces)))
+            d = float(np.median(point_mesh_distance(pts, object_to_gravity(v, o.transform, rec.wrd2cam_rect), o.faces)))
             frame.append(d)
             worst_frame = max(worst_frame, (d, f"{rec.uid} inst {o.inst_id} ({o.model_id})"))
     frame_median = float(np.median(frame)) if frame else None

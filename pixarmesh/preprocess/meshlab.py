@@ -1,7 +1,7 @@
-"""The pymeshlab steps: vertex merging, quadric edge collapse and the Hausdorff distance.
+"""The pymeshlab steps: vertex merging and quadric edge collapse (the Hausdorff distance is `geometry.distance`).
 
 Filter names and parameters are those of the installed pymeshlab (2025.7: `meshing_merge_close_vertices`,
-`meshing_decimation_quadric_edge_collapse`, `get_hausdorff_distance`, `PureValue`). Every function
+`meshing_decimation_quadric_edge_collapse`, `PureValue`). Every function
 takes and returns plain arrays: (vertices (V, 3) float64, faces (F, 3) int64).
 """
 
@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pymeshlab
 
-__all__ = ["merge_close_vertices", "bulk_reduce", "quadric_decimate", "hausdorff_distance", "clean"]
+__all__ = ["merge_close_vertices", "bulk_reduce", "quadric_decimate", "clean"]
 
 # fast-simplification does the bulk of a large reduction, down to this many faces (or to PRE_FACTOR x
 # the target, whichever is larger); pymeshlab's better-placed collapses do the rest. Measured on 60k-130k
@@ -77,22 +77,3 @@ def quadric_decimate(vertices: np.ndarray, faces: np.ndarray, target: int) -> tu
         )
     _clean(ms)
     return _arrays(ms)
-
-
-def hausdorff_distance(
-    a_vertices: np.ndarray, a_faces: np.ndarray, b_vertices: np.ndarray, b_faces: np.ndarray, samples: int = 20000
-) -> float:
-    """Symmetric Hausdorff distance: the max of both one-sided distances, each sampled at the sampled
-    mesh's vertices plus `samples` points on its faces (no distance cap)."""
-    ms = _meshset(a_vertices, a_faces)
-    ms.add_mesh(pymeshlab.Mesh(np.asarray(b_vertices, np.float64), np.asarray(b_faces, np.int32)))
-    both = np.concatenate([np.asarray(a_vertices, np.float64), np.asarray(b_vertices, np.float64)])  # (Va+Vb, 3)
-    cap = 2.0 * float(np.linalg.norm(both.max(axis=0) - both.min(axis=0))) + 1.0  # beyond any distance
-    out = 0.0
-    for sampled, target in ((0, 1), (1, 0)):
-        r = ms.get_hausdorff_distance(
-            sampledmesh=sampled, targetmesh=target, samplevert=True, sampleedge=False, sampleface=True,
-            samplenum=int(samples), maxdist=pymeshlab.PureValue(cap),
-        )
-        out = max(out, float(r["max"]))
-    return out

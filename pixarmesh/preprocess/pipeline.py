@@ -17,13 +17,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from pixarmesh.geometry.distance import HausdorffReference
 from pixarmesh.geometry.mesh import normalize_to_unit_cube, validate_mesh
-from pixarmesh.preprocess.meshlab import (
-    bulk_reduce,
-    hausdorff_distance,
-    merge_close_vertices,
-    quadric_decimate,
-)
+from pixarmesh.preprocess.meshlab import bulk_reduce, merge_close_vertices, quadric_decimate
 from pixarmesh.preprocess.planar import planar_decimate
 from pixarmesh.preprocess.select import TAU, Candidate, select_candidate
 from pixarmesh.preprocess.tokens import DEFAULT_TOKENIZERS, token_counts
@@ -48,6 +44,7 @@ def candidates_for(
     # weld exact duplicates first (UV seams, per-face vertices) so both sides of a seam are decimated
     # as one surface and the later merges create no T-junctions
     flat_v, flat_f = planar_decimate(*merge_close_vertices(vertices, faces, WELD))
+    reference = HausdorffReference(flat_v, flat_f, hausdorff_samples)  # sampled and indexed once for every candidate
     out = []
     for q in qs:
         mv, mf = merge_close_vertices(flat_v, flat_f, 1.0 / q)
@@ -56,7 +53,7 @@ def candidates_for(
         pv, pf = planar_decimate(mv, mf)
         meets = [t for t in targets if len(pf) <= t]
         if meets:  # already small enough: the planar mesh itself, for the smallest target it meets
-            h = hausdorff_distance(pv, pf, flat_v, flat_f, hausdorff_samples)
+            h = reference.to(pv, pf)
             out.append((Candidate(q, meets[0], len(pf), len(pv), h), pv, pf))
         cv, cf = bulk_reduce(pv, pf, targets[-1])
         for t in reversed([t for t in targets if t < len(pf)]):
@@ -68,7 +65,7 @@ def candidates_for(
             # optimal placement may push a vertex a little outside the original's AABB: clamp it
             # back (projection onto the box never moves a point away from the surface inside it)
             cv = np.clip(cv, lo, hi)
-            h = hausdorff_distance(cv, cf, flat_v, flat_f, hausdorff_samples)
+            h = reference.to(cv, cf)
             out.append((Candidate(q, t, len(cf), len(cv), h), cv, cf))
     return out
 

@@ -8,12 +8,12 @@ import cv2
 import numpy as np
 import pytest
 
-from pixarmesh.data.checks import distance_to_mesh
 from pixarmesh.data.front3d import DataError, PackedReader, read_ply
 from pixarmesh.data.schema import DEPTH_STEP, PRED_DEPTH_MAX, decode_panoptic, encode_panoptic, panoptic_id
 from pixarmesh.data.toy.writer import _scene_row, generate_toy_world, make_catalog, split_of_scenes
 from pixarmesh.geometry.boxes import transform_points
 from pixarmesh.geometry.camera import depth_to_gravity, object_to_gravity
+from pixarmesh.geometry.distance import point_mesh_distance
 from tests.conftest import TOY_HEIGHT, TOY_SCENES, TOY_SEED, TOY_WIDTH
 
 
@@ -122,7 +122,7 @@ def test_frames_depth_points_lie_on_the_placed_gt_meshes(toy_world):
             pts, _ = depth_to_gravity(rec.depth, rec.K, rec.wrd2cam_rect, rec.rect_inv, rec.object_mask(o.inst_id))
             if len(pts) < 20:
                 continue
-            d = distance_to_mesh(pts, object_to_gravity(o.vertices, o.transform, rec.wrd2cam_rect), o.faces)
+            d = point_mesh_distance(pts, object_to_gravity(o.vertices, o.transform, rec.wrd2cam_rect), o.faces)
             assert np.median(d) <= DEPTH_STEP, (rec.uid, o.model_id, np.median(d))
             checked += 1
     assert checked >= 10

@@ -88,3 +88,11 @@ def test_a_box_with_split_sides_is_welded_into_one_closed_12_face_mesh():
     record, (v, f) = process_mesh(split.vertices, split.faces, tokenizers=())
     out = trimesh.Trimesh(v, f, process=False)
     assert record["faces"] == 12 and record["vertices"] == 8 and out.is_watertight
+
+
+def test_the_same_mesh_gives_the_same_record_every_time():
+    """Candidates with equal face counts used to be split by pymeshlab's unseeded Hausdorff sampling."""
+    sphere = trimesh.creation.icosphere(subdivisions=5, radius=0.3)  # every q gives the same 800-face mesh
+    runs = [process_mesh(sphere.vertices, sphere.faces, tokenizers=(), hausdorff_samples=5000)[0] for _ in range(2)]
+    assert runs[0] == runs[1]  # pymeshlab's sampler: q 128, then 1024, and other distances each time
+    assert runs[0]["q"] == 128  # equal meshes: the tie goes to the first q

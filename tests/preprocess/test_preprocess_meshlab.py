@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pixarmesh.preprocess.meshlab import hausdorff_distance, merge_close_vertices, quadric_decimate
+from pixarmesh.preprocess.meshlab import merge_close_vertices, quadric_decimate
 from pixarmesh.preprocess.sdf_shapes import sdf_mesh
 
 
@@ -44,15 +44,3 @@ def test_quadric_meets_the_target(target):
     sv, sf = quadric_decimate(small_v, small_f, 800)  # already under the target: unchanged
     assert len(sf) == 2 and np.allclose(np.sort(sv, axis=0), np.sort(small_v, axis=0))
 
-
-def test_hausdorff_of_parallel_squares_is_their_gap():
-    a, b = _square(0.0, 1.0), _square(0.0, 1.0, z=0.1)
-    assert hausdorff_distance(*a, *b) == pytest.approx(0.1, rel=1e-5)
-
-
-def test_hausdorff_is_symmetric_max_of_both_directions():
-    big, small = _square(0.0, 1.0), _square(0.0, 0.5)
-    # small -> big is 0 everywhere; big -> small peaks at the corner (1, 1): distance to (0.5, 0.5)
-    expected = np.hypot(0.5, 0.5)
-    assert hausdorff_distance(*small, *big) == pytest.approx(expected, rel=1e-5)
-    assert hausdorff_distance(*big, *small) == pytest.approx(expected, rel=1e-5)
