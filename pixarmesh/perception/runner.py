@@ -45,10 +45,12 @@ def image_uids(paths: list[Path]) -> list[str]:
 
 
 def read_image(path: str | Path) -> np.ndarray:
-    """(H, W, 3) uint8 RGB of an image file, or `ValueError` naming the file."""
+    """(H, W, 3) uint8 RGB of an image file as it displays (EXIF orientation applied), or `ValueError` naming the file."""
     import cv2
 
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    # IMREAD_COLOR applies a phone photo's EXIF orientation (IMREAD_UNCHANGED would not: the photo would
+    # reach the detector sideways); ANYDEPTH keeps 16-bit images 16-bit; an alpha channel is dropped
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR | cv2.IMREAD_ANYDEPTH)
     if img is None:
         raise ValueError(f"{path}: not a readable image")
     if img.dtype == np.uint16:

@@ -175,6 +175,21 @@ def test_read_image_and_uids(tmp_path):
     with pytest.raises(ValueError, match="bad.jpg"):
         read_image(tmp_path / "bad.jpg")
     assert image_uids([tmp_path / "a.png", tmp_path / "a.jpg", tmp_path / "b.png"]) == ["a_png", "a_jpg", "b"]
+    # a phone photo stored 40 x 80 with EXIF orientation 6 (rotate 90 degrees clockwise) displays 80 x 40
+    from PIL import Image
+
+    stored = np.zeros((40, 80, 3), np.uint8)
+    stored[:, :40] = 255  # left half white
+    im = Image.fromarray(stored)
+    exif = im.getexif()
+    exif[0x0112] = 6
+    im.save(tmp_path / "phone.jpg", exif=exif.tobytes())
+    shown = read_image(tmp_path / "phone.jpg")
+    assert shown.shape == (80, 40, 3)
+    assert shown[:35].mean() > 200 and shown[45:].mean() < 50  # the white half is now on top
+    sixteen = (np.arange(20, dtype=np.uint16).reshape(4, 5) * 3000)
+    cv2.imwrite(str(tmp_path / "d16.png"), sixteen)
+    np.testing.assert_array_equal(read_image(tmp_path / "d16.png")[..., 0], (sixteen // 257).astype(np.uint8))
     assert encode_pred_depth(np.array([[25.0]]))[0, 0] == 65535  # beyond 20 m clips
 
 
