@@ -2,8 +2,8 @@
 
 - `validate_mesh`: shapes, finiteness and index range, with a `ValueError` that says what is wrong;
 - `quantize_mesh`: quantize to N bins, merge vertices that share a cell, drop degenerate faces (a
-  repeated vertex) and duplicate faces (the same three vertices in any order; the first one is kept),
-  drop unreferenced vertices;
+  repeated vertex) and duplicate faces (`drop_duplicate_faces`: the same three vertices in any order;
+  the first one is kept), drop unreferenced vertices;
 - `normalize_to_unit_cube`: the canonical object frame of DESIGN §3 (AABB centred, longest side spans
   [-bound, bound]).
 """
@@ -14,7 +14,7 @@ import numpy as np
 
 from pixarmesh.geometry.quantize import quantize
 
-__all__ = ["validate_mesh", "quantize_mesh", "normalize_to_unit_cube", "face_key_set"]
+__all__ = ["validate_mesh", "quantize_mesh", "drop_duplicate_faces", "normalize_to_unit_cube", "face_key_set"]
 
 
 def validate_mesh(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
@@ -65,15 +65,27 @@ def quantize_mesh(vertices, faces, n: int) -> tuple[np.ndarray, np.ndarray]:
     f = f[ok]
     if f.shape[0] == 0:
         return np.zeros((0, 3), np.int64), np.zeros((0, 3), np.int64)
-    c = len(cells)
-    srt = np.sort(f, axis=1)
-    _, first = np.unique((srt[:, 0] * c + srt[:, 1]) * c + srt[:, 2], return_index=True)
-    f = f[np.sort(first)]
+    f = drop_duplicate_faces(f, len(cells))
     used, first_use = np.unique(f.reshape(-1), return_index=True)
     order = used[np.argsort(first_use)]  # cells in order of first use
     remap = np.empty(len(cells), np.int64)
     remap[order] = np.arange(len(order))
     return cells[order].astype(np.int64), remap[f]
+
+
+def drop_duplicate_faces(faces: np.ndarray, num_vertices: int | None = None) -> np.ndarray:
+    """(F', 3) faces without repeats of the same three vertices in any order or orientation; the first one is kept.
+
+    Keeping the first (file order) keeps a two-sided surface one-sided and consistently wound when its
+    back faces follow its front faces, as exporters write them.
+    """
+    f = np.asarray(faces, np.int64).reshape(-1, 3)
+    if len(f) == 0:
+        return f
+    c = int(num_vertices if num_vertices is not None else f.max() + 1)
+    srt = np.sort(f, axis=1)
+    _, first = np.unique((srt[:, 0] * c + srt[:, 1]) * c + srt[:, 2], return_index=True)
+    return f[np.sort(first)]
 
 
 def face_key_set(vertices: np.ndarray, faces: np.ndarray, oriented: bool = False) -> set:

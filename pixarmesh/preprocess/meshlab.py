@@ -10,6 +10,8 @@ from __future__ import annotations
 import numpy as np
 import pymeshlab
 
+from pixarmesh.geometry.mesh import drop_duplicate_faces
+
 __all__ = ["merge_close_vertices", "bulk_reduce", "quadric_decimate", "clean"]
 
 # fast-simplification does the bulk of a large reduction, down to this many faces (or to PRE_FACTOR x
@@ -30,8 +32,14 @@ def _arrays(ms: pymeshlab.MeshSet) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _clean(ms: pymeshlab.MeshSet) -> None:
+    """Drop zero-area faces, repeated faces (the first kept: pymeshlab keeps an arbitrary one of a face
+    and its reversed twin, which turned two-sided sheets into a patchwork of up and down faces) and
+    unreferenced vertices, in place."""
     ms.meshing_remove_null_faces()
-    ms.meshing_remove_duplicate_faces()
+    v, f = _arrays(ms)
+    kept = drop_duplicate_faces(f, len(v))
+    if len(kept) < len(f):
+        ms.add_mesh(pymeshlab.Mesh(v, kept.astype(np.int32)))
     ms.meshing_remove_unreferenced_vertices()
 
 

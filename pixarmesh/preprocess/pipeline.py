@@ -43,7 +43,10 @@ def candidates_for(
     # the Hausdorff reference: the same surface with fewer faces to sample and query.
     # weld exact duplicates first (UV seams, per-face vertices) so both sides of a seam are decimated
     # as one surface and the later merges create no T-junctions
-    flat_v, flat_f = planar_decimate(*merge_close_vertices(vertices, faces, WELD))
+    welded_v, welded_f = merge_close_vertices(vertices, faces, WELD)
+    if len(welded_f) == 0:
+        raise ValueError(f"every one of the {len(faces)} faces is degenerate (zero area or a repeated vertex)")
+    flat_v, flat_f = planar_decimate(welded_v, welded_f)
     reference = HausdorffReference(flat_v, flat_f, hausdorff_samples)  # sampled and indexed once for every candidate
     out = []
     for q in qs:

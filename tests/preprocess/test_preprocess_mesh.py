@@ -38,6 +38,20 @@ def test_bad_inputs_raise_value_errors():
         process_mesh(v, np.zeros((0, 3), np.int64), tokenizers=())
     with pytest.raises(ValueError, match="out of range"):
         process_mesh(v, f + len(v), tokenizers=())
+    collinear = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0.0]])
+    for faces in ([[0, 1, 2], [1, 2, 3]], [[0, 0, 1], [2, 3, 3]]):  # zero area; a repeated vertex
+        with pytest.raises(ValueError, match="every one of the 2 faces is degenerate"):
+            process_mesh(collinear, np.array(faces), tokenizers=())
+
+
+def test_a_two_sided_sheet_becomes_one_consistently_wound_side():
+    """Exporters write a two-sided surface as its faces, then the same faces reversed: keep the first side."""
+    box = trimesh.creation.box((1.0, 1.0, 1.0)).subdivide().subdivide()
+    top = box.faces[box.triangles_center[:, 2] > 0.49]  # a tessellated unit square at z = 0.5, normals +z
+    record, (cv, cf) = process_mesh(box.vertices, np.concatenate([top, top[:, ::-1]]), tokenizers=())
+    assert record["faces"] == 2
+    normals = trimesh.Trimesh(cv, cf, process=False).face_normals
+    np.testing.assert_allclose(normals[:, 2], 1.0, atol=1e-9)
 
 
 def test_max_tokens_rejects_with_the_reason():
