@@ -48,17 +48,27 @@ class DataConfig:
 @dataclass
 class TokenizerConfig:
     name: Literal["edgerunner", "bpt"] = param("edgerunner", "mesh tokenizer: EdgeRunner (compact EdgeBreaker) or BPT")
-    resolution: int = param(512, "quantization bins per axis over [-1, 1] (EdgeRunner 512, BPT 128)")
-    blocks_per_axis: int = param(8, "BPT only: blocks per axis; offsets per axis = resolution / blocks")
+    resolution: int | None = param(None, "quantization bins per axis over [-1, 1] (null: the tokenizer's own, "
+                                          "EdgeRunner 512, BPT 128)")
+    blocks_per_axis: int | None = param(None, "BPT only: blocks per axis; offsets per axis = resolution / blocks "
+                                              "(null: 8)")
     reference_compat: bool = param(False, "BPT only: emit the released BPT weights' exact token stream")
 
     def validate(self) -> None:
-        if self.resolution < 2:
+        if self.resolution is not None and self.resolution < 2:
             raise ValueError(f"resolution must be at least 2, got {self.resolution}")
-        if self.name == "bpt" and self.resolution % self.blocks_per_axis:
+        if self.name == "bpt" and self.resolution is not None and self.blocks_per_axis is not None \
+                and self.resolution % self.blocks_per_axis:
             raise ValueError(
                 f"resolution {self.resolution} is not divisible by blocks_per_axis {self.blocks_per_axis}"
             )
+
+    def options(self) -> dict:
+        """The keyword options of the tokenizer: only what is set (null leaves the tokenizer's default)."""
+        out = {"resolution": self.resolution}
+        if self.name == "bpt":
+            out.update(blocks_per_axis=self.blocks_per_axis, reference_compat=self.reference_compat)
+        return {k: v for k, v in out.items() if v is not None}
 
 
 @dataclass

@@ -41,8 +41,5 @@ def has_default_settings(tok: MeshTokenizer) -> bool:
 
 
 def tokenizer_from_config(cfg) -> MeshTokenizer:
-    """The tokenizer a `TokenizerConfig` describes."""
-    if cfg.name == "bpt":
-        return build_tokenizer("bpt", resolution=cfg.resolution, blocks_per_axis=cfg.blocks_per_axis,
-                               reference_compat=cfg.reference_compat)
-    return build_tokenizer(cfg.name, resolution=cfg.resolution)
+    """The tokenizer a `TokenizerConfig` describes (its unset fields: the tokenizer's own defaults)."""
+    return build_tokenizer(cfg.name, **cfg.options())
