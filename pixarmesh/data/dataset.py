@@ -17,7 +17,7 @@ The scene normalization comes from the observed depth points only. Randomness: p
 `default_rng([seed, epoch, row, 0])` (depth jitter, yaw, bound, shift, scene points, so objects of one
 image share one scene) and per sample `default_rng([seed, epoch, index, 1])` (object points): a resumed
 run sees the same samples. Objects that cannot make a sample (too few valid points, no processed
-mesh, a sequence longer than model.max_seq_len, no matching predicted mask, a mirrored local -> world
+mesh, a mesh with no face left at the tokenizer's resolution, a sequence longer than model.max_seq_len, no matching predicted mask, a mirrored local -> world
 transform: the box target is a rotation and scale of the canonical box, which cannot reflect) are
 dropped when the index is built and counted in `skipped`; so are the objects of an unreadable image.
 
@@ -165,12 +165,19 @@ class ObjectDataset:
                 self._mesh_errors[model_id] = str(e)
         return self._meshes[model_id]
 
-    def _sequence_length(self, model_id: str) -> int:
-        if self.stage == 1 and not self.stage1_mesh_tokens:
-            return self.tok.pose_length + 2
+    @property
+    def _needs_mesh_tokens(self) -> bool:
+        return self.stage == 2 or bool(self.stage1_mesh_tokens)
+
+    def _mesh_token_count(self, model_id: str) -> int:
+        """Mesh tokens of a model under this tokenizer: preprocessing's record when it applies, else encoded."""
         n = self._mesh(model_id).record.get("tokens", {}).get(self.tok.name) if self._recorded_counts_apply else None
-        if n is None:
-            n = len(self.mesh_tokens(model_id))
+        return int(n) if n is not None else len(self.mesh_tokens(model_id))
+
+    def _sequence_length(self, model_id: str) -> int:
+        if not self._needs_mesh_tokens:
+            return self.tok.pose_length + 2
+        n = self._mesh_token_count(model_id)
         if self.stage == 1:  # the first stage1_mesh_tokens of `mesh <eos>`
             return self.tok.pose_length + 2 + min(self.stage1_mesh_tokens, int(n) + 1)
         return self.tok.pose_length + 3 + int(n)
@@ -199,6 +206,10 @@ class ObjectDataset:
                     continue
                 if int((erode3x3(masks[inst]) & np.isfinite(depth) & (depth > 0)).sum()) < self.data.min_object_points:
                     self.skipped["too few valid points"] += 1
+                    continue
+                if self._needs_mesh_tokens and self._mesh_token_count(model) == 0:
+                    # no face survives quantization: a target the grammar-constrained decoder cannot produce
+                    self.skipped["empty mesh at this resolution"] += 1
                     continue
                 n = self._sequence_length(model)
                 if n > self.cfg.model.max_seq_len:

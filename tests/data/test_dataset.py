@@ -363,3 +363,23 @@ def test_pickles_small_and_equal_for_loader_workers(processed_toy_world):
     again = pickle.loads(blob)[0]
     for key in ("object_points", "scene_points", "tokens", "corners"):
         np.testing.assert_array_equal(first[key], again[key])
+
+
+def test_objects_whose_mesh_vanishes_at_the_resolution_are_skipped_and_counted(processed_toy_world, monkeypatch):
+    """An empty `mesh` is a target EdgeRunner's grammar cannot produce (a mesh starts with BOM): not trained on."""
+    cfg = _cfg(processed_toy_world, stage=2)
+    cfg.tokenizer.resolution = 64  # not preprocessing's settings: the lengths come from encoding
+    good = ObjectDataset(cfg, "train")
+    row, k = good.items[0]
+    gone = PackedReader(processed_toy_world).object_table("train")["model_ids"][row][k]
+    encode = ObjectDataset.mesh_tokens
+    monkeypatch.setattr(ObjectDataset, "mesh_tokens",
+                        lambda self, m: np.zeros(0, np.int64) if m == gone else encode(self, m))
+    ds = ObjectDataset(cfg, "train")
+    models = PackedReader(processed_toy_world).object_table("train")["model_ids"]
+    lost = [(r, j) for r, j in good.items if models[r][j] == gone]
+    assert ds.skipped["empty mesh at this resolution"] == len(lost) >= 1
+    assert ds.items == [it for it in good.items if it not in lost]
+    stage1 = _cfg(processed_toy_world, stage=1)  # the pose alone needs no mesh tokens
+    stage1.tokenizer.resolution = 64
+    assert "empty mesh at this resolution" not in ObjectDataset(stage1, "train").skipped
