@@ -43,13 +43,30 @@ STAGES = {
     "planar": "planar_decimate",
     "bulk": "bulk_reduce",
     "quadric": "quadric_decimate",
-    "hausdorff": "hausdorff_distance",
     "tokens": "token_counts",
 }
 
 
 def _instrument(clock: dict) -> None:
-    """Wrap the pipeline's stage functions so each call adds its time to `clock[stage]`."""
+    """Wrap the pipeline's stage functions (and the Hausdorff reference's `to`) so each call adds its time to `clock[stage]`."""
+    reference = pipeline.HausdorffReference
+    build, to = reference.__init__, reference.to
+
+    def timed_build(self, *a, **k):
+        t = time.perf_counter()
+        try:
+            return build(self, *a, **k)
+        finally:
+            clock["hausdorff"] += time.perf_counter() - t
+
+    def timed_to(self, *a, **k):
+        t = time.perf_counter()
+        try:
+            return to(self, *a, **k)
+        finally:
+            clock["hausdorff"] += time.perf_counter() - t
+
+    reference.__init__, reference.to = timed_build, timed_to
     for stage, name in STAGES.items():
         fn = getattr(pipeline, name)
 
@@ -77,8 +94,9 @@ def _compare_bulk(shapes: dict) -> list[dict]:
     """pymeshlab's quadric collapse alone vs fast-simplification bulk reduction + pymeshlab, per target."""
     import pymeshlab
 
+    from pixarmesh.geometry.distance import hausdorff_distance
     from pixarmesh.geometry.mesh import normalize_to_unit_cube
-    from pixarmesh.preprocess.meshlab import bulk_reduce, hausdorff_distance, quadric_decimate
+    from pixarmesh.preprocess.meshlab import bulk_reduce, quadric_decimate
 
     rows = []
     for name, (v, f) in shapes.items():

@@ -87,6 +87,7 @@ def bench_gpu(preset: str, micro: int, mesh_tokens: int, steps: int) -> dict:
     batch["scene_uv"] = torch.rand(micro, cfg.data.scene_points, 2) * 2 - 1
     if cfg.data.point_normals:
         batch["object_normals"] = torch.nn.functional.normalize(torch.randn_like(batch["object_points"]), dim=-1)
+        batch["scene_normals"] = torch.nn.functional.normalize(torch.randn_like(batch["scene_points"]), dim=-1)
     batch = {k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
     tokens = int((batch["types"] != 0).sum())
 

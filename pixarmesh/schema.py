@@ -25,7 +25,7 @@ class DataConfig:
     test_split: str = param("test", "split used by inference and evaluation")
     object_points: int = param(8192, "points sampled per object (8192 EdgeRunner, 4096 BPT)")
     scene_points: int = param(16384, "points sampled from the whole observed scene")
-    point_normals: bool = param(False, "attach estimated normals to object points (BPT encoder)")
+    point_normals: bool = param(False, "attach estimated normals to object and scene points (BPT encoder)")
     min_object_points: int = param(64, "objects with fewer valid masked depth pixels are skipped and counted")
     depth: Literal["gt", "pred"] = param("gt", "depth input: ground truth or predicted (Depth Pro format)")
     masks: Literal["gt", "pred"] = param("gt", "instance masks: ground truth or predicted (Grounded-SAM format)")
@@ -45,6 +45,10 @@ class DataConfig:
             raise ValueError(f"test_bound must be in (0, 1], got {self.test_bound}")
 
 
+# Each tokenizer's own settings (the defaults of its class; tests/tokenizers/test_registry.py keeps them equal)
+TOKENIZER_DEFAULTS = {"edgerunner": {"resolution": 512}, "bpt": {"resolution": 128, "blocks_per_axis": 8}}
+
+
 @dataclass
 class TokenizerConfig:
     name: Literal["edgerunner", "bpt"] = param("edgerunner", "mesh tokenizer: EdgeRunner (compact EdgeBreaker) or BPT")
@@ -54,17 +58,22 @@ class TokenizerConfig:
                                               "(null: 8)")
     reference_compat: bool = param(False, "BPT only: emit the released BPT weights' exact token stream")
 
+    def __post_init__(self) -> None:
+        # unset settings take the named tokenizer's own, so every config (and a saved run) names its vocabulary
+        for key, value in TOKENIZER_DEFAULTS.get(self.name, {}).items():
+            if getattr(self, key) is None:
+                setattr(self, key, value)
+
     def validate(self) -> None:
-        if self.resolution is not None and self.resolution < 2:
+        if self.resolution < 2:
             raise ValueError(f"resolution must be at least 2, got {self.resolution}")
-        if self.name == "bpt" and self.resolution is not None and self.blocks_per_axis is not None \
-                and self.resolution % self.blocks_per_axis:
+        if self.name == "bpt" and self.resolution % self.blocks_per_axis:
             raise ValueError(
                 f"resolution {self.resolution} is not divisible by blocks_per_axis {self.blocks_per_axis}"
             )
 
     def options(self) -> dict:
-        """The keyword options of the tokenizer: only what is set (null leaves the tokenizer's default)."""
+        """The keyword options of the tokenizer."""
         out = {"resolution": self.resolution}
         if self.name == "bpt":
             out.update(blocks_per_axis=self.blocks_per_axis, reference_compat=self.reference_compat)

@@ -1,1 +1,1 @@
-"""Layer 1: geometry with numpy only — quantization, boxes, camera frames, sampling, mesh cleaning."""
+"""Layer 1: geometry — quantization, boxes, camera frames, sampling, mesh cleaning (numpy), point-to-mesh distances (open3d)."""

@@ -2,7 +2,9 @@
 
 - `point_mesh_distance(points, vertices, faces)`: exact unsigned distances (open3d ray-casting scene);
 - `surface_samples(vertices, faces, count, seed)`: the vertices plus `count` area-uniform points on the
-  faces, from a seeded generator, so every distance built on them is reproducible;
+  faces, from a seeded generator, so every distance built on them is reproducible (the vertices are
+  there because a Hausdorff distance is a maximum, often reached at a corner; the evaluation
+  protocol's clouds, `eval.protocol.sample_surface`, are area-uniform points alone, as the reference's);
 - `hausdorff_distance(a, b)`: the max of both one-sided distances, each measured at the samples of
   one mesh against the other mesh's exact surface; `HausdorffReference(b)` keeps b's side for many a. Seeded: the same meshes always give the same value
   (pymeshlab's sampler has no seed, and its ~2 % noise decided between near-equal candidates).

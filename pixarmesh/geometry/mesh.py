@@ -84,7 +84,10 @@ def drop_duplicate_faces(faces: np.ndarray, num_vertices: int | None = None) -> 
         return f
     c = int(num_vertices if num_vertices is not None else f.max() + 1)
     srt = np.sort(f, axis=1)
-    _, first = np.unique((srt[:, 0] * c + srt[:, 1]) * c + srt[:, 2], return_index=True)
+    if c <= 1 << 21:  # the three indices fit one int64 key (~10x faster than unique rows)
+        _, first = np.unique((srt[:, 0] * c + srt[:, 1]) * c + srt[:, 2], return_index=True)
+    else:
+        _, first = np.unique(srt, axis=0, return_index=True)
     return f[np.sort(first)]
 
 

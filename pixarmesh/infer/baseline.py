@@ -35,6 +35,7 @@ import numpy as np
 from pixarmesh.data.dataset import load_processed
 from pixarmesh.data.front3d import DataError, PackedReader
 from pixarmesh.data.sampling import erode3x3
+from pixarmesh.eval.protocol import sample_surface
 from pixarmesh.geometry.boxes import box_corners, box_params, transform_points
 from pixarmesh.geometry.camera import depth_to_gravity
 from pixarmesh.infer.scene import PlacedObject, place_mesh
@@ -87,13 +88,6 @@ def medoid_index(clouds: list[np.ndarray]) -> tuple[int, float]:
     return best, float(mean[best])
 
 
-def _surface(vertices: np.ndarray, faces: np.ndarray, count: int, seed: int) -> np.ndarray:
-    import trimesh
-
-    mesh = trimesh.Trimesh(vertices, faces, process=False)
-    return np.asarray(trimesh.sample.sample_surface(mesh, count, seed=seed)[0], np.float64)
-
-
 def fit_baseline(reader: PackedReader, processed_dir: str | Path, split: str, max_candidates: int = 32,
                  points: int = 2000, seed: int = 0) -> BaselineStats:
     """Class statistics from the GT objects of `split` (the train split) of a dataset root."""
@@ -134,7 +128,7 @@ def fit_baseline(reader: PackedReader, processed_dir: str | Path, split: str, ma
         for m in cand:
             if m not in cloud_cache:
                 p = load_processed(processed_dir, m)
-                cloud_cache[m] = _surface(p.vertices, p.faces, points, seed)
+                cloud_cache[m] = sample_surface(p.vertices, p.faces, points, seed)
         k, cd = medoid_index([cloud_cache[m] for m in cand])
         p = load_processed(processed_dir, cand[k])
         meshes[cand[k]] = (p.vertices, p.faces)

@@ -99,7 +99,7 @@ class PointEncoder(nn.Module):
         -> latents (B, num_latents, latent_dim)."""
         f = self.fourier(points)  # (B, N, 51)
         if self.normals:
-            if normals is None:  # e.g. scene points: normals unknown, zero vector
+            if normals is None:  # callers that have no normals (PixARMesh.encode requires them for objects and scene)
                 normals = torch.zeros_like(points)
             f = torch.cat([f, normals.to(f.dtype)], dim=-1)  # (B, N, 54)
         x = self.input_proj(f)  # (B, N, W)

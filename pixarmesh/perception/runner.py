@@ -57,11 +57,9 @@ def read_image(path: str | Path) -> np.ndarray:
         img = (img // 257).astype(np.uint8)
     if img.dtype != np.uint8:
         raise ValueError(f"{path}: unsupported pixel type {img.dtype}")
-    if img.ndim == 2:
-        img = np.repeat(img[..., None], 3, axis=2)
-    if img.ndim != 3 or img.shape[2] not in (3, 4) or min(img.shape[:2]) < 2:
+    if min(img.shape[:2]) < 2:
         raise ValueError(f"{path}: unsupported image shape {img.shape}")
-    return np.ascontiguousarray(img[..., 2::-1])  # BGR(A) -> RGB
+    return np.ascontiguousarray(img[..., ::-1])  # (H, W, 3) BGR -> RGB (IMREAD_COLOR: always 3 channels)
 
 
 def _finished(out: Path, uid: str) -> dict | None:

@@ -365,21 +365,30 @@ def test_pickles_small_and_equal_for_loader_workers(processed_toy_world):
         np.testing.assert_array_equal(first[key], again[key])
 
 
-def test_objects_whose_mesh_vanishes_at_the_resolution_are_skipped_and_counted(processed_toy_world, monkeypatch):
+def test_objects_whose_mesh_vanishes_at_the_resolution_are_skipped_and_counted(processed_toy_world, tmp_path):
     """An empty `mesh` is a target EdgeRunner's grammar cannot produce (a mesh starts with BOM): not trained on."""
+    import shutil
+
+    import trimesh
+
     cfg = _cfg(processed_toy_world, stage=2)
     cfg.tokenizer.resolution = 64  # not preprocessing's settings: the lengths come from encoding
     good = ObjectDataset(cfg, "train")
     row, k = good.items[0]
-    gone = PackedReader(processed_toy_world).object_table("train")["model_ids"][row][k]
-    encode = ObjectDataset.mesh_tokens
-    monkeypatch.setattr(ObjectDataset, "mesh_tokens",
-                        lambda self, m: np.zeros(0, np.int64) if m == gone else encode(self, m))
-    ds = ObjectDataset(cfg, "train")
     models = PackedReader(processed_toy_world).object_table("train")["model_ids"]
+    gone = models[row][k]
+    root = tmp_path / "world"  # the same rows; one processed mesh replaced by a triangle inside one 1/32 bin
+    root.mkdir()
+    for name in ("packed", "meta"):
+        (root / name).symlink_to(processed_toy_world / name)
+    shutil.copytree(processed_toy_world / cfg.data.processed_dir, root / cfg.data.processed_dir)
+    tiny = trimesh.Trimesh([[0.001, 0.001, 0.001], [0.01, 0.001, 0.001], [0.001, 0.01, 0.001]], [[0, 1, 2]], process=False)
+    tiny.export(root / cfg.data.processed_dir / f"{gone}.ply")
+    cfg.data.root = str(root)
+    ds = ObjectDataset(cfg, "train")
+    assert len(ds.mesh_tokens(gone)) == 0
     lost = [(r, j) for r, j in good.items if models[r][j] == gone]
     assert ds.skipped["empty mesh at this resolution"] == len(lost) >= 1
     assert ds.items == [it for it in good.items if it not in lost]
-    stage1 = _cfg(processed_toy_world, stage=1)  # the pose alone needs no mesh tokens
-    stage1.tokenizer.resolution = 64
-    assert "empty mesh at this resolution" not in ObjectDataset(stage1, "train").skipped
+    cfg.train.stage = 1  # the pose alone needs no mesh tokens
+    assert "empty mesh at this resolution" not in ObjectDataset(cfg, "train").skipped

@@ -5,7 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pixarmesh.geometry.mesh import face_key_set, normalize_to_unit_cube, quantize_mesh, validate_mesh
+from pixarmesh.geometry.mesh import (
+    drop_duplicate_faces,
+    face_key_set,
+    normalize_to_unit_cube,
+    quantize_mesh,
+    validate_mesh,
+)
 from pixarmesh.geometry.quantize import dequantize, quantize
 
 
@@ -86,3 +92,13 @@ def test_quantize_mesh_matches_the_row_wise_reference():
         _, first = np.unique(np.sort(ref, axis=1), axis=0, return_index=True)
         ref = ref[np.sort(first)]
         assert np.array_equal(qv[qf], cells[ref])
+
+
+def test_drop_duplicate_faces_keeps_the_first_in_any_order_and_orientation():
+    f = np.array([[0, 1, 2], [2, 1, 0], [1, 2, 0], [0, 2, 3], [3, 2, 0], [4, 5, 6]])
+    np.testing.assert_array_equal(drop_duplicate_faces(f), [[0, 1, 2], [0, 2, 3], [4, 5, 6]])
+    # past 2^21 vertices the packed key would wrap: these two faces must both survive
+    big = np.array([[0, 1358403, 1400000], [2049638, 2049639, 2951616]])
+    np.testing.assert_array_equal(drop_duplicate_faces(big, 3_000_000), big)
+    np.testing.assert_array_equal(drop_duplicate_faces(np.vstack([big, big[::-1, ::-1]]), 3_000_000), big)
+    assert drop_duplicate_faces(np.zeros((0, 3), np.int64)).shape == (0, 3)

@@ -50,20 +50,18 @@ def sample_mesh_path(name: str) -> str:
 
 
 def surface_distance_hausdorff(a_vertices, a_faces, b_vertices, b_faces, samples: int = 20000, seed: int = 0) -> float:
-    """Independent symmetric Hausdorff estimate: trimesh surface samples (plus vertices) of each mesh,
-    exact nearest-surface distances to the other (open3d ray-casting scene), max of both directions."""
-    import open3d as o3d
-    import trimesh
+    """Independent symmetric Hausdorff estimate: pymeshlab's own sampler and distance query (not the seeded
+    samples and open3d scene the code uses), max of both directions."""
+    import pymeshlab
 
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(np.asarray(a_vertices, np.float64), np.asarray(a_faces, np.int32)))
+    ms.add_mesh(pymeshlab.Mesh(np.asarray(b_vertices, np.float64), np.asarray(b_faces, np.int32)))
     out = 0.0
-    meshes = [trimesh.Trimesh(a_vertices, a_faces, process=False), trimesh.Trimesh(b_vertices, b_faces, process=False)]
-    for src, dst in ((meshes[0], meshes[1]), (meshes[1], meshes[0])):
-        pts, _ = trimesh.sample.sample_surface(src, samples, seed=seed)
-        pts = np.concatenate([pts, src.vertices])  # (samples + V, 3)
-        scene = o3d.t.geometry.RaycastingScene()
-        scene.add_triangles(o3d.core.Tensor(dst.vertices.astype(np.float32)), o3d.core.Tensor(dst.faces.astype(np.uint32)))
-        dist = scene.compute_distance(o3d.core.Tensor(pts.astype(np.float32))).numpy()
-        out = max(out, float(dist.max()))
+    for sampled, target in ((0, 1), (1, 0)):
+        r = ms.get_hausdorff_distance(sampledmesh=sampled, targetmesh=target, samplevert=True, sampleedge=False,
+                                      sampleface=True, samplenum=samples, maxdist=pymeshlab.PureValue(10.0))
+        out = max(out, float(r["max"]))
     return out
 
 

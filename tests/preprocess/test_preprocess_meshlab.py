@@ -1,4 +1,4 @@
-"""The pymeshlab steps on hand-worked cases: merge distance, face targets, exact Hausdorff values."""
+"""The pymeshlab steps on hand-worked cases: merge distance and face targets (Hausdorff: tests/geometry/test_distance.py)."""
 
 from __future__ import annotations
 

@@ -34,3 +34,22 @@ def test_a_config_that_only_names_the_tokenizer_gets_that_tokenizers_defaults():
     assert tokenizer_from_config(TokenizerConfig(resolution=64, blocks_per_axis=8)).vocab_size == 64 + 7  # BPT-only field ignored
     with pytest.raises(ValueError, match="not divisible"):
         TokenizerConfig(name="bpt", resolution=100, blocks_per_axis=8).validate()
+
+
+def test_the_schemas_tokenizer_defaults_are_the_tokenizer_classes_own():
+    import inspect
+
+    from pixarmesh.config import config_from_dict, dump_config
+    from pixarmesh.schema import TOKENIZER_DEFAULTS, Config, TokenizerConfig
+
+    for name, defaults in TOKENIZER_DEFAULTS.items():
+        params = inspect.signature(type(build_tokenizer(name)).__init__).parameters
+        assert defaults == {k: params[k].default for k in defaults}
+    # a loaded config records the values it ran with, so a saved run names its vocabulary
+    cfg = config_from_dict(Config, {"tokenizer": {"name": "bpt"}})
+    assert (cfg.tokenizer.resolution, cfg.tokenizer.blocks_per_axis) == (128, 8)
+    assert "resolution: 128" in dump_config(cfg)
+    with pytest.raises(Exception, match="not divisible"):  # checked on the filled-in values at load time
+        config_from_dict(Config, {"tokenizer": {"name": "bpt", "resolution": 100}})
+    assert TokenizerConfig(name="bpt").options() == {"resolution": 128, "blocks_per_axis": 8, "reference_compat": False}
+    assert Config().tokenizer.resolution == 512
