@@ -47,38 +47,27 @@ STAGES = {
 }
 
 
+def _timed(fn, stage: str, clock: dict):
+    """`fn`, adding the seconds of each call to `clock[stage]`."""
+
+    @functools.wraps(fn)
+    def timed(*a, **k):
+        t = time.perf_counter()
+        try:
+            return fn(*a, **k)
+        finally:
+            clock[stage] += time.perf_counter() - t
+
+    return timed
+
+
 def _instrument(clock: dict) -> None:
-    """Wrap the pipeline's stage functions (and the Hausdorff reference's `to`) so each call adds its time to `clock[stage]`."""
+    """Wrap the pipeline's stage functions (and the Hausdorff reference's set-up and queries) to time them."""
     reference = pipeline.HausdorffReference
-    build, to = reference.__init__, reference.to
-
-    def timed_build(self, *a, **k):
-        t = time.perf_counter()
-        try:
-            return build(self, *a, **k)
-        finally:
-            clock["hausdorff"] += time.perf_counter() - t
-
-    def timed_to(self, *a, **k):
-        t = time.perf_counter()
-        try:
-            return to(self, *a, **k)
-        finally:
-            clock["hausdorff"] += time.perf_counter() - t
-
-    reference.__init__, reference.to = timed_build, timed_to
+    reference.__init__ = _timed(reference.__init__, "hausdorff", clock)
+    reference.to = _timed(reference.to, "hausdorff", clock)
     for stage, name in STAGES.items():
-        fn = getattr(pipeline, name)
-
-        @functools.wraps(fn)
-        def timed(*a, _fn=fn, _stage=stage, **k):
-            t = time.perf_counter()
-            try:
-                return _fn(*a, **k)
-            finally:
-                clock[_stage] += time.perf_counter() - t
-
-        setattr(pipeline, name, timed)
+        setattr(pipeline, name, _timed(getattr(pipeline, name), stage, clock))
 
 
 def _shape(name: str, min_faces: int):
