@@ -147,7 +147,7 @@ class TrainConfig:
     dist_timeout_minutes: float = param(30.0, "how long a collective waits for the other ranks before failing "
                                               "(validation sampling on rank 0 must fit in it)")
     save_every: int = param(1000, "steps between checkpoints")
-    keep_last: int = param(3, "step checkpoints kept besides last and best")
+    keep_last: int = param(3, "newest step checkpoints kept (last among them); best is kept besides")
     compile: bool = param(False, "wrap the model in torch.compile")
     grad_checkpointing: bool = param(False, "recompute decoder activations in the backward pass to save memory")
     bucket_window: int = param(50, "global batches sorted by token length together to cut padding (0: off)")

@@ -12,7 +12,8 @@
 #SBATCH --signal=USR1@120
 #SBATCH --requeue
 #SBATCH --open-mode=append
-#SBATCH --output=runs/slurm-%x-%j.out
+# the log goes to the submission folder: SLURM does not create missing folders, and runs/ is not in git
+#SBATCH --output=slurm-%x-%j.out
 set -euo pipefail
 
 CONFIG=${1:?usage: sbatch scripts/slurm_train.sh CONFIG [overrides...]}

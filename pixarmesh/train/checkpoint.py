@@ -3,7 +3,8 @@
 Layout under `RUN_DIR/checkpoints/`:
 
     step_00001000/model.safetensors     weights (the frozen image encoder is never in the state dict)
-    step_00001000/training_state.pt     optimizer, step, RNG and data position
+    step_00001000/training_state.pt     optimizer, step, world size, config (the RNG is reseeded per
+                                        micro-batch and the data order is a function of the step)
     step_00001000/meta.json             step, metrics, file sizes (written last: marks completeness)
     last -> step_00001000               symlink to the newest checkpoint
     best -> step_00000800               symlink to the best validation checkpoint

@@ -294,8 +294,8 @@ def train(cfg: Config, data: TrainingData | None = None, val_data: TrainingData 
             if on_step is not None:
                 on_step(done, scalars)
             preempted = _any_rank(flag.requested, dist)
-            if done % t.save_every == 0 or done == t.max_steps or preempted:
-                is_best = val_loss is not None and val_loss < best_val
+            is_best = val_loss is not None and val_loss < best_val  # a new best is saved off the save_every grid too
+            if done % t.save_every == 0 or done == t.max_steps or preempted or is_best:
                 best_val = min(best_val, val_loss) if val_loss is not None else best_val
                 _save(ckpts, model, optimizer, done, dist, cfg,
                       {"best_val_loss": best_val, **({"val_loss": val_loss} if val_loss is not None else {})},

@@ -231,3 +231,20 @@ def test_bf16_training_on_the_cpu_follows_fp32_closely_but_not_exactly(tmp_path)
     assert not np.array_equal(a, b)
     np.testing.assert_allclose(b, a, rtol=2e-2)
     assert b[-1] < b[0]  # it learns
+
+
+def test_a_new_best_validation_is_saved_even_off_the_save_grid(tmp_path, monkeypatch):
+    import json
+
+    import pixarmesh.train.trainer as trainer
+
+    losses = iter([5.0, 4.0, 1.0, 3.0, 2.5, 2.0])
+    monkeypatch.setattr(trainer, "validate", lambda *a, **k: next(losses))
+    cfg = tiny_cfg(tmp_path / "run", val_every=1, save_every=2, val_samples=0, keep_last=10)
+    tok, data = data_for(cfg)
+    train(cfg, data, val_data=data, tokenizer=tok)
+    best = (tmp_path / "run" / "checkpoints" / "best").resolve()
+    assert best.name == "step_00000003"  # the 1.0 of step 3, between the saves at 2 and 4
+    assert json.loads((best / "meta.json").read_text())["metrics"]["best_val_loss"] == 1.0
+    last = json.loads((tmp_path / "run" / "checkpoints" / "last" / "meta.json").read_text())
+    assert last["metrics"]["best_val_loss"] == 1.0
