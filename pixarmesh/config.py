@@ -8,7 +8,11 @@ merge key by key; any other value (lists included) replaces what was there. Comm
 The result is checked against the schema in :mod:`pixarmesh.schema`:
 - an unknown key is an error naming the key, the file (or override) it came from, and the nearest
   valid key;
-- a value of the wrong type is an error naming the field and the expected type.
+- a value of the wrong type is an error naming the field and the expected type;
+- a number outside the range its field declares (`param(..., check=">= 1")`, see `param`) is an
+  error naming the key, the value and the source; NaN and infinities are outside every range.
+Loading collects every unknown key, wrong type and out-of-range value of the whole config and
+reports them at once; a section's own `validate()` (checks across fields) runs once its fields pass.
 
 The resolved config is written as YAML (with each field's one-line help as a comment) into every run
 directory, and reloads to an equal object.
@@ -20,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import math
 import re
 import types
 import typing
@@ -28,6 +33,7 @@ from typing import Any, Literal, Union
 
 import yaml
 
+from pixarmesh.errors import UserError
 from pixarmesh.io import atomic_write_text
 
 __all__ = [
@@ -45,23 +51,76 @@ __all__ = [
 OVERRIDE_SOURCE = "command-line override"
 
 
-class ConfigError(ValueError):
+class ConfigError(UserError, ValueError):
     """A config file, override or value that does not fit the schema."""
 
 
-def param(default: Any, help: str, **kwargs: Any) -> Any:
+def param(default: Any, help: str, check: str | None = None, **kwargs: Any) -> Any:
     """A dataclass field with a one-line help text (shown in dumped configs and `config show`).
 
+    `check` declares the valid range of a numeric field next to its help: `"> 0"`, `">= 1"`, `"<= 5"`,
+    or an interval `"[0, 1]"`, `"(0, 1]"`, `"[0, 1)"`. It applies to each number of a tuple field and
+    is skipped for None; a float must also be finite. Loading reports every violation at once.
     Mutable defaults (lists, dicts) are copied per instance.
     """
     if not help or "\n" in help:
         raise ValueError("every config field needs a one-line help text")
     metadata = {"help": help}
+    if check is not None:
+        metadata["check"] = Range.parse(check)
     if isinstance(default, (list, dict, set)):
         return dataclasses.field(default_factory=lambda: type(default)(default), metadata=metadata, **kwargs)
     if dataclasses.is_dataclass(default) and not isinstance(default, type):
         return dataclasses.field(default_factory=lambda: dataclasses.replace(default), metadata=metadata, **kwargs)
     return dataclasses.field(default=default, metadata=metadata, **kwargs)
+
+
+@dataclasses.dataclass(frozen=True)
+class Range:
+    """A numeric range: bounds (None: unbounded) and whether each is included."""
+
+    low: float | None
+    high: float | None
+    low_closed: bool = True
+    high_closed: bool = True
+    text: str = ""
+
+    @classmethod
+    def parse(cls, text: str) -> Range:
+        t = text.replace(" ", "")
+        try:
+            for op, closed in ((">=", True), (">", False)):
+                if t.startswith(op):
+                    return cls(float(t[len(op):]), None, low_closed=closed, text=text)
+            for op, closed in (("<=", True), ("<", False)):
+                if t.startswith(op):
+                    return cls(None, float(t[len(op):]), high_closed=closed, text=text)
+            if t[0] in "[(" and t[-1] in "])":
+                lo, hi = t[1:-1].split(",")
+                return cls(float(lo), float(hi), t[0] == "[", t[-1] == "]", text=text)
+        except (ValueError, IndexError):
+            pass
+        raise ValueError(f"bad range {text!r}: use '> x', '>= x', '< x', '<= x' or an interval like '[0, 1)'")
+
+    def contains(self, x: float) -> bool:
+        if not math.isfinite(x):
+            return False
+        if self.low is not None and not (x >= self.low if self.low_closed else x > self.low):
+            return False
+        return self.high is None or (x <= self.high if self.high_closed else x < self.high)
+
+    def describe(self) -> str:
+        return ("in " if self.text[0] in "[(" else "") + self.text
+
+
+def range_violation(f: dataclasses.Field, value: Any) -> str | None:
+    """Why `value` is outside the range field `f` declares (None: inside, no range, or None)."""
+    rng = f.metadata.get("check")
+    if rng is None or value is None:
+        return None
+    numbers = value if isinstance(value, (tuple, list)) else (value,)
+    bad = [x for x in numbers if isinstance(x, (int, float)) and not isinstance(x, bool) and not rng.contains(x)]
+    return f"must be {rng.describe()}, got {value!r}" if bad else None
 
 
 # --------------------------------------------------------------------------------------------------
@@ -95,11 +154,13 @@ def parse_yaml_value(text: str) -> Any:
 
 def _read_yaml_file(path: Path) -> dict:
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ConfigError(f"config file not found: {path}") from None
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{path}: not a UTF-8 text file (byte {e.start}: {e.reason}); save it as UTF-8 YAML") from None
     except OSError as e:
-        raise ConfigError(f"cannot read config file {path}: {e}") from None
+        raise ConfigError(f"cannot read config file {path}: {e.strerror or e}") from None
     try:
         data = yaml.load(text, Loader=_ConfigLoader)
     except yaml.YAMLError as e:
@@ -287,41 +348,53 @@ def _suggest(key: str, valid: list[str]) -> str:
 
 
 def config_from_dict(cls: type, data: dict, sources: Sources | None = None, _prefix: tuple = ()) -> Any:
-    """Build dataclass `cls` from a raw mapping, strictly (see module docstring)."""
-    sources = sources or {}
-    where = ".".join(_prefix) or "top level"
+    """Build dataclass `cls` from a raw mapping, strictly; every problem is reported at once (module docstring)."""
+    problems: list[str] = []
+    obj = _build(cls, data, sources or {}, _prefix, problems)
+    if problems:
+        raise ConfigError(problems[0] if len(problems) == 1 else f"{len(problems)} config errors: " + "; ".join(problems))
+    return obj
+
+
+def _build(cls: type, data: Any, sources: Sources, prefix: tuple, problems: list[str]) -> Any:
+    """`cls` from `data`, or None after appending each problem found in it (and its sub-sections) to `problems`."""
+    where = ".".join(prefix) or "top level"
     if not isinstance(data, dict):
-        src = sources.get(_prefix, "")
-        raise ConfigError(f"{src + ': ' if src else ''}{where} must be a mapping, got {data!r}")
+        src = sources.get(prefix, "")
+        problems.append(f"{src + ': ' if src else ''}{where} must be a mapping, got {data!r}")
+        return None
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     hints = typing.get_type_hints(cls)
-    kwargs = {}
+    kwargs, known = {}, len(problems)
     for key, value in data.items():
-        path = (*_prefix, key)
+        path = (*prefix, key)
+        src = sources.get(path) or "config"
         if key not in fields:
-            src = sources.get(path) or "config"
-            section = f"section '{'.'.join(_prefix)}'" if _prefix else "the top level"
-            raise ConfigError(
-                f"{src}: unknown key '{key}' in {section}; {_suggest(str(key), list(fields))}"
-            )
+            section = f"section '{'.'.join(prefix)}'" if prefix else "the top level"
+            problems.append(f"{src}: unknown key '{key}' in {section}; {_suggest(str(key), list(fields))}")
+            continue
         tp = hints[key]
         if dataclasses.is_dataclass(tp):
-            kwargs[key] = config_from_dict(tp, value if value is not None else {}, sources, path)
+            kwargs[key] = _build(tp, value if value is not None else {}, sources, path, problems)
             continue
         try:
             kwargs[key] = _coerce(value, tp)
         except _Mismatch:
-            src = sources.get(path) or "config"
-            raise ConfigError(
-                f"{src}: {'.'.join(path)} must be {_type_name(tp)}, got {type(value).__name__} {value!r}"
-            ) from None
+            problems.append(f"{src}: {'.'.join(path)} must be {_type_name(tp)}, got {type(value).__name__} {value!r}")
+            continue
+        why = range_violation(fields[key], kwargs[key])
+        if why:
+            problems.append(f"{src}: {'.'.join(path)} {why}")
+    if len(problems) > known:
+        return None
     obj = cls(**kwargs)
     validate = getattr(obj, "validate", None)
     if callable(validate):
         try:
             validate()
         except ValueError as e:
-            raise ConfigError(f"{where}: {e}") from None
+            problems.append(f"{where}: {e}")
+            return None
     return obj
 
 

@@ -4,6 +4,15 @@ Defaults are the paper's EdgeRunner variant (stage 2) on 3D-FRONT; the YAML file
 only their delta over their bases. Each section lists the knobs of one layer; a later layer adds its
 fields here when it needs them. Loading, merging, overrides and strict checking live in
 :mod:`pixarmesh.config`.
+
+Every field is declared with `param(default, help, check=RANGE)`. A numeric field states its valid
+range in `check`, next to its help: `">= 1"` (counts, sizes), `"> 0"` (rates, thresholds), `">= 0"`,
+`"[0, 1]"`, `"(0, 1]"`, `"[0, 1)"` (probabilities, fractions); it applies to each number of a tuple
+and is skipped for None, and a float must be finite. Loading checks every field against its range
+and reports every violation at once, with its key and the file or override it came from. A check
+across fields (one value against another) goes in the section's `validate()`, raising ValueError;
+it runs once the section's fields pass. `tests/test_config.py` checks that every numeric field
+declares a range and that every default lies inside it.
 """
 
 from __future__ import annotations
@@ -23,26 +32,24 @@ class DataConfig:
     train_split: str = param("train", "split used for training")
     val_split: str = param("val", "split used for validation loss and sample generation")
     test_split: str = param("test", "split used by inference and evaluation")
-    object_points: int = param(8192, "points sampled per object (8192 EdgeRunner, 4096 BPT)")
-    scene_points: int = param(16384, "points sampled from the whole observed scene")
+    object_points: int = param(8192, "points sampled per object (8192 EdgeRunner, 4096 BPT)", check=">= 1")
+    scene_points: int = param(16384, "points sampled from the whole observed scene", check=">= 1")
     point_normals: bool = param(False, "attach estimated normals to object and scene points (BPT encoder)")
-    min_object_points: int = param(64, "objects with fewer valid masked depth pixels are skipped and counted")
+    min_object_points: int = param(64, "objects with fewer valid masked depth pixels are skipped and counted", check=">= 0")
     depth: Literal["gt", "pred"] = param("gt", "depth input: ground truth or predicted (Depth Pro format)")
     masks: Literal["gt", "pred"] = param("gt", "instance masks: ground truth or predicted (Grounded-SAM format)")
-    test_bound: float = param(0.95, "scene normalization bound b at test time (observations fit [-b, b]^3)")
-    train_bound: tuple[float, float] = param((0.75, 0.95), "training bound b ~ U(low, high)")
+    test_bound: float = param(0.95, "scene normalization bound b at test time (observations fit [-b, b]^3)", check="(0, 1]")
+    train_bound: tuple[float, float] = param((0.75, 0.95), "training bound b ~ U(low, high)", check="(0, 1]")
     augment: bool = param(True, "apply training augmentation (yaw, scale, shift, depth jitter)")
-    yaw_degrees: float = param(45.0, "training yaw augmentation U(-yaw, yaw) about +Y, degrees")
-    shift: float = param(0.2, "training shift augmentation U(-shift, shift), clipped inside the bound")
-    depth_jitter: float = param(0.02, "std of Gaussian depth jitter on valid pixels, metres")
-    num_workers: int = param(4, "data loader worker processes per rank")
+    yaw_degrees: float = param(45.0, "training yaw augmentation U(-yaw, yaw) about +Y, degrees", check="[0, 180]")
+    shift: float = param(0.2, "training shift augmentation U(-shift, shift), clipped inside the bound", check=">= 0")
+    depth_jitter: float = param(0.02, "std of Gaussian depth jitter on valid pixels, metres", check=">= 0")
+    num_workers: int = param(4, "data loader worker processes per rank", check=">= 0")
 
     def validate(self) -> None:
         lo, hi = self.train_bound
-        if not 0 < lo <= hi <= 1:
-            raise ValueError(f"train_bound must satisfy 0 < low <= high <= 1, got {self.train_bound}")
-        if not 0 < self.test_bound <= 1:
-            raise ValueError(f"test_bound must be in (0, 1], got {self.test_bound}")
+        if lo > hi:
+            raise ValueError(f"train_bound must satisfy low <= high, got {self.train_bound}")
 
 
 # Each tokenizer's own settings (the defaults of its class; tests/tokenizers/test_registry.py keeps them equal)
@@ -53,9 +60,9 @@ TOKENIZER_DEFAULTS = {"edgerunner": {"resolution": 512}, "bpt": {"resolution": 1
 class TokenizerConfig:
     name: Literal["edgerunner", "bpt"] = param("edgerunner", "mesh tokenizer: EdgeRunner (compact EdgeBreaker) or BPT")
     resolution: int | None = param(None, "quantization bins per axis over [-1, 1] (null: the tokenizer's own, "
-                                          "EdgeRunner 512, BPT 128)")
+                                          "EdgeRunner 512, BPT 128)", check=">= 2")
     blocks_per_axis: int | None = param(None, "BPT only: blocks per axis; offsets per axis = resolution / blocks "
-                                              "(null: 8)")
+                                              "(null: 8)", check=">= 1")
     reference_compat: bool = param(False, "BPT only: emit the released BPT weights' exact token stream")
 
     def __post_init__(self) -> None:
@@ -65,8 +72,6 @@ class TokenizerConfig:
                 setattr(self, key, value)
 
     def validate(self) -> None:
-        if self.resolution < 2:
-            raise ValueError(f"resolution must be at least 2, got {self.resolution}")
         if self.name == "bpt" and self.resolution % self.blocks_per_axis:
             raise ValueError(
                 f"resolution {self.resolution} is not divisible by blocks_per_axis {self.blocks_per_axis}"
@@ -83,27 +88,27 @@ class TokenizerConfig:
 @dataclass
 class ModelConfig:
     image_encoder: str = param("facebook/dinov2-with-registers-small", "DINOv2-with-registers: local folder, hub id, or random[:key=value,...]")
-    image_channels: int = param(384, "channels of the image feature map (384 for the small DINOv2)")
+    image_channels: int = param(384, "channels of the image feature map (384 for the small DINOv2)", check=">= 1")
     image_features: bool = param(True, "add pixel-aligned image features to the point encoder")
     context_aggregation: bool = param(True, "object latents cross-attend to the scene latents")
-    fourier_frequencies: int = param(8, "Fourier frequencies 2^k*pi per axis in the point embedding")
-    encoder_width: int = param(1024, "width of the point encoder")
-    encoder_heads: int = param(16, "attention heads in the point encoder and context aggregator")
-    num_latents: int = param(2048, "learned queries of the point encoder (2048 EdgeRunner, 257 BPT)")
-    encoder_self_layers: int = param(0, "self-attention layers after the encoder's cross-attention (0 EdgeRunner, 8 BPT)")
-    latent_dim: int = param(64, "channels of the latent code handed to the decoder")
+    fourier_frequencies: int = param(8, "Fourier frequencies 2^k*pi per axis in the point embedding", check=">= 0")
+    encoder_width: int = param(1024, "width of the point encoder", check=">= 1")
+    encoder_heads: int = param(16, "attention heads in the point encoder and context aggregator", check=">= 1")
+    num_latents: int = param(2048, "learned queries of the point encoder (2048 EdgeRunner, 257 BPT)", check=">= 1")
+    encoder_self_layers: int = param(0, "self-attention layers after the encoder's cross-attention (0 EdgeRunner, 8 BPT)", check=">= 0")
+    latent_dim: int = param(64, "channels of the latent code handed to the decoder", check=">= 1")
     conditioning: Literal["prefix", "cross_attention"] = param("prefix", "how the decoder sees the latents")
-    n_layer: int = param(24, "decoder transformer blocks")
-    n_embd: int = param(1536, "decoder width")
-    n_head: int = param(16, "decoder attention heads")
-    max_seq_len: int = param(16384, "longest object token sequence (bos + pose + sep + mesh + eos)")
-    max_faces: int = param(4000, "largest face count the face-count embedding knows")
-    dropout: float = param(0.0, "dropout in the decoder")
+    n_layer: int = param(24, "decoder transformer blocks", check=">= 1")
+    n_embd: int = param(1536, "decoder width", check=">= 1")
+    n_head: int = param(16, "decoder attention heads", check=">= 1")
+    max_seq_len: int = param(16384, "longest object token sequence (bos + pose + sep + mesh + eos)", check=">= 3")
+    max_faces: int = param(4000, "largest face count the face-count embedding knows", check=">= 1")
+    dropout: float = param(0.0, "dropout in the decoder", check="[0, 1)")
     mlp: Literal["gelu", "geglu"] = param("gelu", "decoder feed-forward: GELU MLP (EdgeRunner) or GEGLU (BPT)")
-    mlp_ratio: float = param(4.0, "decoder feed-forward hidden width / n_embd")
-    encoder_ff_ratio: float = param(4.0, "GEGLU hidden width / encoder_width in the point encoder blocks")
-    context_heads: int = param(4, "attention heads of the context aggregator (on latent_dim channels)")
-    face_count_dropout: float = param(0.1, "prefix only: training probability of replacing the face count by 0 = unknown")
+    mlp_ratio: float = param(4.0, "decoder feed-forward hidden width / n_embd", check="> 0")
+    encoder_ff_ratio: float = param(4.0, "GEGLU hidden width / encoder_width in the point encoder blocks", check="> 0")
+    context_heads: int = param(4, "attention heads of the context aggregator (on latent_dim channels)", check=">= 1")
+    face_count_dropout: float = param(0.1, "prefix only: training probability of replacing the face count by 0 = unknown", check="[0, 1]")
     coordinate_init: bool = param(False, "start coordinate tokens' embedding and output rows from sine codes of their positions (helps short CPU runs; the paper: off)")
 
     def validate(self) -> None:
@@ -113,8 +118,6 @@ class ModelConfig:
                 raise ValueError(f"{name}={getattr(self, name)} is not divisible by its heads ({heads})")
         if self.latent_dim % self.context_heads:
             raise ValueError(f"latent_dim={self.latent_dim} is not divisible by context_heads ({self.context_heads})")
-        if not 0 <= self.face_count_dropout <= 1:
-            raise ValueError(f"face_count_dropout must be in [0, 1], got {self.face_count_dropout}")
 
 
 @dataclass
@@ -122,70 +125,60 @@ class TrainConfig:
     run_dir: str = param("runs/default", "run directory: checkpoints, logs, the resolved config")
     stage: Literal[1, 2] = param(2, "1: loss on <bos> pose <sep> (layout bootstrapping; see stage1_mesh_tokens); 2: full sequence")
     stage1_mesh_tokens: int = param(0, "stage 1 also trains on the first N tokens of `mesh <eos>`, whose start names the object "
-                                       "(0: pose only, the paper)")
+                                       "(0: pose only, the paper)", check=">= 0")
     init_from: str | None = param(None, "checkpoint (folder or .safetensors) to initialize weights from")
-    max_steps: int = param(30000, "optimizer steps")
-    global_batch_size: int = param(64, "sequences per optimizer step over all ranks and accumulation")
-    micro_batch_size: int = param(8, "sequences per forward pass on one rank")
-    lr: float = param(1e-4, "peak learning rate (AdamW)")
-    min_lr: float = param(1e-5, "learning rate at the end of the cosine decay")
-    warmup_steps: int = param(500, "linear warm-up steps")
-    weight_decay: float = param(0.1, "AdamW weight decay, applied to matrices only")
-    betas: tuple[float, float] = param((0.9, 0.95), "AdamW betas")
-    grad_clip: float = param(1.0, "clip the global gradient norm to this value")
-    pose_loss_weight: float = param(1.0, "weight of each pose target against a mesh target in the loss (1: plain token mean, the paper)")
+    max_steps: int = param(30000, "optimizer steps", check=">= 1")
+    global_batch_size: int = param(64, "sequences per optimizer step over all ranks and accumulation", check=">= 1")
+    micro_batch_size: int = param(8, "sequences per forward pass on one rank", check=">= 1")
+    lr: float = param(1e-4, "peak learning rate (AdamW)", check="> 0")
+    min_lr: float = param(1e-5, "learning rate at the end of the cosine decay", check=">= 0")
+    warmup_steps: int = param(500, "linear warm-up steps", check=">= 0")
+    weight_decay: float = param(0.1, "AdamW weight decay, applied to matrices only", check=">= 0")
+    betas: tuple[float, float] = param((0.9, 0.95), "AdamW betas", check="[0, 1)")
+    grad_clip: float = param(1.0, "clip the global gradient norm to this value", check="> 0")
+    pose_loss_weight: float = param(1.0, "weight of each pose target against a mesh target in the loss (1: plain token mean, the paper)", check=">= 0")
     mesh_head_tokens: int = param(0, "the first N mesh targets of each sequence, whose start names the object, "
-                                     "are counted mesh_head_weight times (0: none)")
-    mesh_head_weight: float = param(1.0, "weight of each of those mesh_head_tokens targets in the loss (1: plain token mean, the paper)")
+                                     "are counted mesh_head_weight times (0: none)", check=">= 0")
+    mesh_head_weight: float = param(1.0, "weight of each of those mesh_head_tokens targets in the loss (1: plain token mean, the paper)", check=">= 0")
     precision: Literal["auto", "bf16", "fp32"] = param("auto", "autocast of training, its val samples and inference; auto: bf16 on a GPU that supports it, else fp32")
-    seed: int = param(0, "seed for weights, data order and augmentation")
-    log_every: int = param(10, "steps between logged scalars")
-    val_every: int = param(1000, "steps between validation passes")
-    val_samples: int = param(4, "validation objects generated at each validation pass and written as OBJ beside their GT")
+    seed: int = param(0, "seed for weights, data order and augmentation", check=">= 0")
+    log_every: int = param(10, "steps between logged scalars", check=">= 1")
+    val_every: int = param(1000, "steps between validation passes (0: none)", check=">= 0")
+    val_samples: int = param(4, "validation objects generated at each validation pass and written as OBJ beside their GT", check=">= 0")
     val_max_new_tokens: int = param(4096, "cap on the tokens each validation sample generates (and max_seq_len - 1); "
-                                          "rank 0 generates while the other ranks wait")
+                                          "rank 0 generates while the other ranks wait", check=">= 1")
     dist_timeout_minutes: float = param(30.0, "how long a collective waits for the other ranks before failing "
-                                              "(validation sampling on rank 0 must fit in it)")
-    save_every: int = param(1000, "steps between checkpoints")
-    keep_last: int = param(3, "newest step checkpoints kept (last among them); best is kept besides")
+                                              "(validation sampling on rank 0 must fit in it)", check="> 0")
+    save_every: int = param(1000, "steps between checkpoints", check=">= 1")
+    keep_last: int = param(3, "newest step checkpoints kept (last among them); best is kept besides", check=">= 1")
     compile: bool = param(False, "wrap the model in torch.compile")
     grad_checkpointing: bool = param(False, "recompute decoder activations in the backward pass to save memory")
-    bucket_window: int = param(50, "global batches sorted by token length together to cut padding (0: off)")
+    bucket_window: int = param(50, "global batches sorted by token length together to cut padding (0: off)", check=">= 0")
 
     def validate(self) -> None:
-        if self.max_steps < 0:
-            raise ValueError(f"max_steps must be >= 0, got {self.max_steps}")
-        if self.global_batch_size < 1 or self.micro_batch_size < 1:
-            raise ValueError("batch sizes must be positive")
-        if self.pose_loss_weight < 0:
-            raise ValueError(f"pose_loss_weight must be >= 0, got {self.pose_loss_weight}")
-        if self.stage1_mesh_tokens < 0:
-            raise ValueError(f"stage1_mesh_tokens must be >= 0, got {self.stage1_mesh_tokens}")
-        if self.mesh_head_tokens < 0 or self.mesh_head_weight < 0:
-            raise ValueError(f"mesh_head_tokens and mesh_head_weight must be >= 0, got "
-                             f"{self.mesh_head_tokens} and {self.mesh_head_weight}")
-        if self.val_max_new_tokens < 1:
-            raise ValueError(f"val_max_new_tokens must be >= 1, got {self.val_max_new_tokens}")
-        if self.dist_timeout_minutes <= 0:
-            raise ValueError(f"dist_timeout_minutes must be > 0, got {self.dist_timeout_minutes}")
+        if self.global_batch_size % self.micro_batch_size:
+            raise ValueError(f"micro_batch_size {self.micro_batch_size} does not divide global_batch_size "
+                             f"{self.global_batch_size} (global = micro x accumulation steps x ranks)")
+        if self.min_lr > self.lr:
+            raise ValueError(f"min_lr {self.min_lr} is above the peak lr {self.lr}")
         if self.mesh_head_weight != 1.0 and self.mesh_head_tokens == 0:
             raise ValueError(f"mesh_head_weight {self.mesh_head_weight} has no effect: mesh_head_tokens is 0")
 
 
 @dataclass
 class EvalConfig:
-    points_per_mesh: int = param(10000, "uniform surface points sampled per mesh for scoring")
-    fit_points: int = param(5000, "points of each cloud used to fit the object-level alignment")
-    restarts: int = param(20, "alignment restarts from random initial yaws, optimized as one batch")
-    object_steps: int = param(50, "Adam steps of the object-level 7-DoF alignment")
-    scene_steps: int = param(200, "Adam steps of the scene-level 7-DoF alignment")
-    align_lr: float = param(0.05, "Adam learning rate of the alignment")
-    f_threshold: float = param(0.002, "F-score threshold on the squared nearest-neighbour distance")
-    f_threshold_loose: float = param(0.1, "second, looser F-score threshold reported beside the main one")
-    seed: int = param(0, "seed for surface sampling and alignment restarts")
+    points_per_mesh: int = param(10000, "uniform surface points sampled per mesh for scoring", check=">= 1")
+    fit_points: int = param(5000, "points of each cloud used to fit the object-level alignment", check=">= 1")
+    restarts: int = param(20, "alignment restarts from random initial yaws, optimized as one batch", check=">= 1")
+    object_steps: int = param(50, "Adam steps of the object-level 7-DoF alignment", check=">= 0")
+    scene_steps: int = param(200, "Adam steps of the scene-level 7-DoF alignment", check=">= 0")
+    align_lr: float = param(0.05, "Adam learning rate of the alignment", check="> 0")
+    f_threshold: float = param(0.002, "F-score threshold on the squared nearest-neighbour distance", check="> 0")
+    f_threshold_loose: float = param(0.1, "second, looser F-score threshold reported beside the main one", check="> 0")
+    seed: int = param(0, "seed for surface sampling and alignment restarts", check=">= 0")
     skip_failed: bool = param(False, "reproduce the reference's rule of dropping failed objects from the averages")
     min_mask_area: int = param(1600, "object level: GT objects whose panoptic mask has fewer pixels are not scored "
-                                     "(the reference script's 1600 at 484x648; 0 scores every visible object)")
+                                     "(the reference script's 1600 at 484x648; 0 scores every visible object)", check=">= 0")
 
 
 @dataclass

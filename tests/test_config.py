@@ -120,7 +120,7 @@ def test_validation_errors(tmp_path):
         "data:\n  train_bound: [0.9, 0.5]\n": "train_bound",
         "train:\n  stage1_mesh_tokens: -1\n": "stage1_mesh_tokens must be >= 0",
         "train:\n  mesh_head_weight: 20\n": "mesh_head_weight 20.0 has no effect: mesh_head_tokens is 0",
-        "train:\n  mesh_head_tokens: 8\n  mesh_head_weight: -1\n": "mesh_head_tokens and mesh_head_weight must be >= 0",
+        "train:\n  mesh_head_tokens: 8\n  mesh_head_weight: -1\n": r"train\.mesh_head_weight must be >= 0, got -1\.0",
         "train:\n  val_max_new_tokens: 0\n": "val_max_new_tokens must be >= 1",
         "train:\n  dist_timeout_minutes: 0\n": "dist_timeout_minutes must be > 0",
     }
@@ -129,6 +129,57 @@ def test_validation_errors(tmp_path):
             load_config(write(tmp_path / f"c{i}.yaml", text))
     ok = load_config(write(tmp_path / "ok.yaml", "train:\n  mesh_head_tokens: 8\n  mesh_head_weight: 20\n"))
     assert (ok.train.mesh_head_tokens, ok.train.mesh_head_weight) == (8, 20.0)
+
+
+@pytest.mark.parametrize("override, message", [
+    ("train.grad_clip=-1", r"train\.grad_clip must be > 0, got -1\.0"),
+    ("train.lr=.inf", r"train\.lr must be > 0, got inf"),
+    ("train.lr=.nan", r"train\.lr must be > 0, got nan"),
+    ("eval.restarts=0", r"eval\.restarts must be >= 1, got 0"),
+    ("train.betas=[0.9, 1.5]", r"train\.betas must be in \[0, 1\), got \(0\.9, 1\.5\)"),
+    ("model.dropout=1", r"model\.dropout must be in \[0, 1\), got 1\.0"),
+    ("train.max_steps=0", r"train\.max_steps must be >= 1, got 0"),
+    ("train.micro_batch_size=3", r"micro_batch_size 3 does not divide global_batch_size 64"),
+])
+def test_out_of_range_values_name_key_value_and_source(override, message):
+    with pytest.raises(ConfigError, match=message) as e:
+        load_config(None, [override])
+    assert f"command-line override {override!r}" in str(e.value) or "train:" in str(e.value)
+
+
+def test_every_violation_is_reported_at_once(tmp_path):
+    c = write(tmp_path / "c.yaml", "train:\n  lr: -1\n  max_stepz: 3\neval:\n  restarts: 0\n")
+    with pytest.raises(ConfigError) as e:
+        load_config(c, ["data.object_points=0", "model.n_layer=two"])
+    text = str(e.value)
+    assert text.startswith("5 config errors")
+    for part in (f"{c}: train.lr must be > 0", f"{c}: unknown key 'max_stepz'", f"{c}: eval.restarts must be >= 1",
+                 "'data.object_points=0': data.object_points must be >= 1", "model.n_layer must be int"):
+        assert part in text
+
+
+def test_every_numeric_field_declares_a_range_its_default_satisfies():
+    import dataclasses
+    import typing
+
+    from pixarmesh.config import range_violation
+    from pixarmesh.schema import Config
+
+    for section in dataclasses.fields(Config):
+        cls = typing.get_type_hints(Config)[section.name]
+        hints, obj = typing.get_type_hints(cls), cls()
+        for f in dataclasses.fields(cls):
+            numeric = {int, float} & set(typing.get_args(hints[f.name]) or (hints[f.name],))
+            if numeric and f.name not in ("stage",):
+                assert "check" in f.metadata, f"{section.name}.{f.name} declares no range"
+                assert range_violation(f, getattr(obj, f.name)) is None, f"{section.name}.{f.name} default"
+
+
+def test_a_config_that_is_not_utf8_names_its_file(tmp_path):
+    c = tmp_path / "latin1.yaml"
+    c.write_bytes("train:\n  run_dir: caf\xe9\n".encode("latin-1"))
+    with pytest.raises(ConfigError, match=rf"{c}: not a UTF-8 text file"):
+        load_config(c)
 
 
 def test_base_errors(tmp_path):
