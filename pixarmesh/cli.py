@@ -3,12 +3,23 @@
 Argument definitions live here, implementations in their layers; an implementation is imported only
 when its subcommand runs, so `pixarmesh --help` stays fast. Add a subcommand by adding a parser in
 `build_parser` and a `_run_<name>` function that imports and calls its layer.
+
+Errors: `main` is the one error path. Every expected failure (`EXPECTED_ERRORS`: a
+`pixarmesh.errors.UserError` such as a bad config, bad data, bad weights, an output folder the command
+may not write, a missing device; an `OSError` about a path; a `ValueError` from a layer's input check)
+prints one line, `error: <message>`, and exits with code 2, from any subcommand. A `_run_<name>`
+function therefore catches nothing: it lets the layer's error through, or raises `UserError` itself.
+Anything else is a bug and keeps its traceback. A `--device` option is checked here before the
+subcommand runs. Path options are plain strings (`type=str`), never parsed as YAML.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+
+from pixarmesh.errors import DeviceError, UserError
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -54,7 +65,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_run_demo)
 
     p = sub.add_parser("make-toy-data", help="write a procedural toy world in the packed 3D-FRONT schema")
-    p.add_argument("--out", required=True, help="output folder (packed/, meshes/, meta/, pred/; replaced atomically)")
+    p.add_argument("--out", required=True, help="output folder (packed/, meshes/, meta/, pred/, summary.json; only these "
+                                                   "are replaced, atomically; a non-empty folder it did not write is refused)")
+    _add_overwrite_arg(p)
     p.add_argument("--scenes", type=int, default=20, help="rooms to generate (one image each)")
     p.add_argument("--seed", type=int, default=0, help="random seed (same seed, same arrays)")
     p.add_argument("--height", type=int, default=484, help="image height in pixels")
@@ -101,7 +114,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("reconstruct", help="one photo -> scene GLB, per-object meshes, objects.json, preview PNG (perception + scene inference)")
     p.add_argument("image", help="the photo (.jpg .png ...)")
     p.add_argument("--checkpoint", required=True, help="run dir, checkpoints/ folder, step folder or model.safetensors")
-    p.add_argument("--out", required=True, help="output folder (replaced atomically)")
+    p.add_argument("--out", required=True, help="output folder (scene.glb, objects/, objects.json, preview.png, inference/: "
+                                                   "only these are replaced, atomically; a non-empty folder it did not write is refused)")
+    _add_overwrite_arg(p)
     _add_perception_args(p)
     p.add_argument("--temperature", type=float, default=0.0, help="sampling temperature (0 = greedy)")
     p.add_argument("--seed", type=int, default=0, help="sampling seed")
@@ -139,6 +154,11 @@ def _add_grow_boxes_arg(p: argparse.ArgumentParser) -> None:
                         "QUANTILE and 1-QUANTILE quantiles (e.g. 0.02; default off, as in the paper)")
 
 
+def _add_overwrite_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--overwrite", action="store_true",
+                   help="write into a non-empty --out folder this command did not write, replacing only its own outputs")
+
+
 def _add_inference_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", required=True, help="dataset root (packed/, processed/, meta/, pred/)")
     p.add_argument("--split", default="test", help="split to reconstruct")
@@ -157,18 +177,11 @@ def _add_perception_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--min-mask-pixels", type=int, default=1000, help="drop instance masks with fewer pixels")
 
 
-class UsageError(Exception):
-    """Bad input the user can fix (a config error, a bad option): printed as `error: ...`, exit code 2."""
-
-
 def _config(args: argparse.Namespace):
-    """The config of `args.config` (None: schema defaults) with `args.overrides`, or UsageError."""
-    from pixarmesh.config import ConfigError, load_config
+    """The config of `args.config` (None: schema defaults) with `args.overrides` (ConfigError names what is wrong)."""
+    from pixarmesh.config import load_config
 
-    try:
-        return load_config(args.config, args.overrides)
-    except ConfigError as e:
-        raise UsageError(str(e)) from None
+    return load_config(args.config, args.overrides)
 
 
 def _run_config_show(args: argparse.Namespace) -> int:
@@ -206,15 +219,10 @@ def _run_train(args: argparse.Namespace) -> int:
 
 def _run_eval(args: argparse.Namespace) -> int:
     cfg = _config(args)  # without --config: the paper's protocol defaults plus the overrides
-    from pixarmesh.data.front3d import DataError
     from pixarmesh.eval.report import run_eval
 
-    try:
-        metrics = run_eval(args.pred, args.data, args.out, cfg.eval, baseline_dirs=args.baseline,
-                           split=args.split, device=args.device)
-    except (DataError, FileNotFoundError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    metrics = run_eval(args.pred, args.data, args.out, cfg.eval, baseline_dirs=args.baseline,
+                       split=args.split, device=args.device)
     print(metrics["table"])
     print(f"wrote {args.out}/metrics.json, table.md, table.tex")
     return 0
@@ -231,13 +239,9 @@ def _run_make_toy_data(args: argparse.Namespace) -> int:
 
     from pixarmesh.data.toy import generate_toy_world
 
-    try:
-        summary = generate_toy_world(args.out, args.scenes, args.seed, args.height, args.width,
-                                     models_per_class=args.models_per_class, test_scenes=args.test_scenes,
-                                     val_scenes=args.val_scenes)
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    summary = generate_toy_world(args.out, args.scenes, args.seed, args.height, args.width,
+                                 models_per_class=args.models_per_class, test_scenes=args.test_scenes,
+                                 val_scenes=args.val_scenes, overwrite=args.overwrite)
     print(json.dumps(summary, indent=1))
     return 0
 
@@ -247,18 +251,23 @@ def _run_check_data(args: argparse.Namespace) -> int:
     import json
 
     from pixarmesh.data.checks import check_dataset, format_report
-    from pixarmesh.data.front3d import DataError
     from pixarmesh.io import atomic_write_text
 
-    try:
-        report = check_dataset(args.data, args.split, args.rows, args.seed)
-    except DataError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    report = check_dataset(args.data, args.split, args.rows, args.seed)
     print(format_report(report))
     if args.json:
         atomic_write_text(args.json, json.dumps(report, indent=1))
     return 0 if report["ok"] else 1
+
+
+def _int_list(text: str, flag: str) -> tuple[int, ...]:
+    try:
+        values = tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise UserError(f"{flag} must be comma-separated integers, got {text!r}") from None
+    if not values or min(values) < 1:
+        raise UserError(f"{flag} needs at least one value, each >= 1, got {text!r}")
+    return values
 
 
 def _run_preprocess(args: argparse.Namespace) -> int:
@@ -266,43 +275,39 @@ def _run_preprocess(args: argparse.Namespace) -> int:
     import logging
 
     from pixarmesh.preprocess import run_preprocess
-
-    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    try:
-        ints = {k: tuple(int(x) for x in getattr(args, k).split(",") if x.strip()) for k in ("qs", "targets")}
-    except ValueError as e:
-        print(f"error: --qs/--targets must be comma-separated integers ({e})", file=sys.stderr)
-        return 2
-    tokenizers = tuple(x.strip() for x in args.tokenizers.split(",") if x.strip())
     from pixarmesh.tokenizers import available_tokenizers
 
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    ints = {"qs": _int_list(args.qs, "--qs"), "targets": _int_list(args.targets, "--targets")}
+    tokenizers = tuple(x.strip() for x in args.tokenizers.split(",") if x.strip())
     unknown = [t for t in tokenizers if t not in available_tokenizers()]
-    if unknown or not ints["qs"] or not ints["targets"]:
-        print(f"error: need at least one q and one target; unknown tokenizers: {unknown}", file=sys.stderr)
-        return 2
-    try:
-        summary = run_preprocess(
-            args.input, args.out, workers=args.workers, max_tokens=args.max_tokens, progress=not args.no_progress,
-            name_from=args.name_from, include=args.include,
-            tokenizers=tokenizers, tau=args.tau, hausdorff_samples=args.hausdorff_samples, **ints,
-        )
-    except FileNotFoundError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    if unknown:
+        raise UserError(f"--tokenizers: unknown {', '.join(unknown)} (known: {', '.join(available_tokenizers())})")
+    for flag, value in (("--workers", args.workers), ("--hausdorff-samples", args.hausdorff_samples),
+                        ("--max-tokens", args.max_tokens)):
+        if value is not None and value < 1:
+            raise UserError(f"{flag} must be >= 1, got {value}")
+    if not args.tau > 0:
+        raise UserError(f"--tau must be > 0, got {args.tau}")
+    summary = run_preprocess(
+        args.input, args.out, workers=args.workers, max_tokens=args.max_tokens, progress=not args.no_progress,
+        name_from=args.name_from, include=args.include,
+        tokenizers=tokenizers, tau=args.tau, hausdorff_samples=args.hausdorff_samples, **ints,
+    )
     brief = {k: summary[k] for k in ("total", "ok", "rejected", "failed", "skipped")}
     print(json.dumps({**brief, "faces_mean": summary["faces"].get("mean"), "summary": f"{args.out}/summary.json"}))
     return 0
 
 
 def _perception_inputs(args: argparse.Namespace):
-    """(intrinsics or None, PerceptionSettings) from the shared perception options; ValueError when bad."""
+    """(intrinsics or None, PerceptionSettings) from the shared perception options."""
     from pixarmesh.perception.depth import parse_intrinsics
     from pixarmesh.perception.frontend import PerceptionSettings
     from pixarmesh.perception.instances import InstanceSettings
 
     intrinsics = parse_intrinsics(args.intrinsics) if args.intrinsics else None
     if args.min_mask_pixels < 0:
-        raise ValueError("--min-mask-pixels must be >= 0")
+        raise UserError(f"--min-mask-pixels must be >= 0, got {args.min_mask_pixels}")
     return intrinsics, PerceptionSettings(instances=InstanceSettings(min_pixels=args.min_mask_pixels))
 
 
@@ -310,19 +315,14 @@ def _run_reconstruct(args: argparse.Namespace) -> int:
     import json
     import logging
 
-    from pixarmesh.data.front3d import DataError
-    from pixarmesh.perception.models import ModelNotFoundError
     from pixarmesh.perception.reconstruct import reconstruct
 
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    try:
-        intrinsics, settings = _perception_inputs(args)
-        doc = reconstruct(args.image, args.checkpoint, args.out, args.depth_model, args.seg_models[0],
-                          args.seg_models[1], intrinsics, args.device, settings, temperature=args.temperature,
-                          seed=args.seed, max_new_tokens=args.max_new_tokens, grow_boxes=args.grow_boxes)
-    except (ModelNotFoundError, FileNotFoundError, DataError, ValueError, RuntimeError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    intrinsics, settings = _perception_inputs(args)
+    doc = reconstruct(args.image, args.checkpoint, args.out, args.depth_model, args.seg_models[0],
+                      args.seg_models[1], intrinsics, args.device, settings, temperature=args.temperature,
+                      seed=args.seed, max_new_tokens=args.max_new_tokens, grow_boxes=args.grow_boxes,
+                      overwrite=args.overwrite)
     print(json.dumps({"objects": len(doc["objects"]), "failed": len(doc["failed_objects"]),
                       "scene": f"{args.out}/scene.glb" if doc["scene"] else None, "json": f"{args.out}/objects.json",
                       "preview": f"{args.out}/preview.png"}))
@@ -333,17 +333,12 @@ def _run_perceive(args: argparse.Namespace) -> int:
     import json
     import logging
 
-    from pixarmesh.perception.models import ModelNotFoundError
     from pixarmesh.perception.runner import run_perceive
 
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    try:
-        intrinsics, settings = _perception_inputs(args)
-        summary = run_perceive(args.input, args.out, args.depth_model, args.seg_models[0], args.seg_models[1],
-                               intrinsics, args.device, settings, overwrite=args.overwrite)
-    except (ModelNotFoundError, FileNotFoundError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    intrinsics, settings = _perception_inputs(args)
+    summary = run_perceive(args.input, args.out, args.depth_model, args.seg_models[0], args.seg_models[1],
+                           intrinsics, args.device, settings, overwrite=args.overwrite)
     brief = {k: summary[k] for k in ("total", "ok", "failed", "skipped", "no_floor", "objects")}
     print(json.dumps({**brief, "summary": f"{args.out}/summary.json"}))
     return 0
@@ -360,32 +355,57 @@ def _print_inference_summary(summary: dict, out: str) -> None:
 
 
 def _run_infer(args: argparse.Namespace) -> int:
-    from pixarmesh.data.front3d import DataError
     from pixarmesh.infer.commands import infer
 
-    try:
-        summary = infer(args.checkpoint, args.data, args.out, args.split, args.subset, args.depth, args.masks,
-                        args.layout, args.temperature, args.top_k, args.top_p, args.seed, args.max_new_tokens,
-                        args.device, args.gt_face_counts, args.grow_boxes)
-    except (DataError, FileNotFoundError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    summary = infer(args.checkpoint, args.data, args.out, args.split, args.subset, args.depth, args.masks,
+                    args.layout, args.temperature, args.top_k, args.top_p, args.seed, args.max_new_tokens,
+                    args.device, args.gt_face_counts, args.grow_boxes)
     _print_inference_summary(summary, args.out)
     return 0
 
 
 def _run_baseline(args: argparse.Namespace) -> int:
-    from pixarmesh.data.front3d import DataError
     from pixarmesh.infer.commands import baseline
 
-    try:
-        summary = baseline(args.data, args.out, args.split, args.subset, args.depth, args.masks, args.train_split,
-                           args.max_candidates, use_classes=not args.no_classes)
-    except (DataError, FileNotFoundError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    summary = baseline(args.data, args.out, args.split, args.subset, args.depth, args.masks, args.train_split,
+                       args.max_candidates, use_classes=not args.no_classes)
     _print_inference_summary(summary, args.out)
     return 0
+
+
+# --------------------------------------------------------------------------------------------------
+# The one error path (module docstring).
+
+EXPECTED_ERRORS = (UserError, OSError, ValueError)
+
+
+def error_line(e: BaseException) -> str:
+    """`error: <message>` on one line; an OSError names its path."""
+    if isinstance(e, OSError) and not isinstance(e, UserError) and e.filename is not None:
+        target = f"{e.filename} -> {e.filename2}" if e.filename2 is not None else str(e.filename)
+        text = f"{target}: {e.strerror or e}"
+    else:
+        text = str(e) or type(e).__name__
+    return "error: " + " ".join(text.split())
+
+
+def check_device(device: str | None) -> None:
+    """DeviceError unless `device` (a `--device` value; None: the command's own choice) exists on this machine."""
+    if device is None:
+        return
+    import torch
+
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, ValueError):
+        raise DeviceError(f"--device {device!r} is not a torch device (e.g. cpu, cuda, cuda:1, mps)") from None
+    if dev.type == "cuda":
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if count == 0 or (dev.index or 0) >= count:
+            raise DeviceError(f"--device {device}: this machine has {count} CUDA device(s) "
+                              f"(torch {torch.__version__}); use --device cpu")
+    elif dev.type == "mps" and not torch.backends.mps.is_available():
+        raise DeviceError(f"--device {device}: MPS is not available here; use --device cpu")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -395,9 +415,12 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 0
     try:
+        check_device(getattr(args, "device", None))
         return int(args.func(args) or 0)
-    except UsageError as e:
-        print(f"error: {e}", file=sys.stderr)
+    except EXPECTED_ERRORS as e:
+        if os.environ.get("PIXARMESH_TRACEBACK"):
+            raise
+        print(error_line(e), file=sys.stderr)
         return 2
 
 

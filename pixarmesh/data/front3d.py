@@ -35,13 +35,14 @@ from pixarmesh.data.schema import (
     decode_pred_depth,
     is_object_class,
 )
+from pixarmesh.errors import UserError
 
 __all__ = ["PackedReader", "ImageRecord", "ObjectRecord", "DataError", "PredMasks", "read_ply"]
 
 SMALL_OBJECT_FIELDS = ("bounds", "transforms", "model_ids", "inst_ids")
 
 
-class DataError(ValueError):
+class DataError(UserError, ValueError):
     """A data file is missing or malformed; the message names the file and the problem."""
 
 

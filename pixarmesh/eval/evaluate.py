@@ -109,9 +109,9 @@ def evaluate_predictions(predictions: str | Path | PredictionSet, data_root: str
     uids = list(dict.fromkeys(obj_uids + scene_uids))
     bar = None
     if progress:
-        from tqdm import tqdm
+        from pixarmesh.progress import progress_bar
 
-        bar = tqdm(total=len(uids), desc=f"eval {preds.root.name}", unit="image")
+        bar = progress_bar(len(uids), f"eval {preds.root.name}", "image")
     gt_unreadable: dict[str, str] = {}  # uid -> why the reader rejects the image's GT (not scored)
     for n, uid in enumerate(uids):
         try:

@@ -48,9 +48,14 @@ def write_run_report(checkpoint: str | Path, name: str, result: dict, out: str |
 
 def inference_config(config_path: str | Path | None, data_root: str | Path, depth: str, masks: str,
                      overrides: list[str] | tuple[str, ...] = ()):
-    """The config of an inference run: the training config (or the defaults) with the run's data inputs."""
-    return load_config(config_path, [f"data.root={data_root}", f"data.depth={depth}", f"data.masks={masks}",
-                                     "data.augment=false", *overrides])
+    """The config of an inference run: the training config (or the defaults) with the run's data inputs.
+
+    `data_root` is a path, set as it is (never parsed as an override value: `2024`, `toy #8` and `null`
+    are folder names); `depth` and `masks` are checked by the schema.
+    """
+    cfg = load_config(config_path, [f"data.depth={depth}", f"data.masks={masks}", "data.augment=false", *overrides])
+    cfg.data.root = str(data_root)
+    return cfg
 
 
 def load_inference_model(checkpoint: str | Path, data_root: str | Path, depth: str = "gt", masks: str = "gt",

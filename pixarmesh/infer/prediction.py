@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from pixarmesh.data.schema import CLASS_NAMES
+from pixarmesh.errors import UserError
 from pixarmesh.io import atomic_write_text
 
 __all__ = ["ObjectPrediction", "ImagePrediction", "PredictionError", "read_prediction", "write_prediction",
@@ -34,7 +35,7 @@ PREDICTION_FILE = "prediction.json"
 METHODS = ("pixarmesh", "baseline", "baseline_no_classes")
 
 
-class PredictionError(ValueError):
+class PredictionError(UserError, ValueError):
     """A prediction file is missing or malformed; the message names the file and the problem."""
 
 

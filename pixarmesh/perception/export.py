@@ -1,6 +1,9 @@
 """What `pixarmesh reconstruct` writes for one photo, given the reconstructed objects in the gravity frame.
 
-`export_reconstruction(out, perceived, objects)` writes, atomically (the folder appears in one rename):
+`export_reconstruction(out, perceived, objects)` writes, atomically (`io.atomic_output_dir`: a new
+folder appears in one rename; in a folder holding an earlier reconstruction only its entries are
+replaced, and any other file there stays; a non-empty folder it did not write is refused unless
+`overwrite`):
 
 - `scene.glb` (only when there are objects): every object mesh as a node `{k:02d}_{label}` coloured by class, in the gravity frame
   (Y up, Z forward, X left: right-handed, metres, origin at the camera centre);
@@ -15,6 +18,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,10 +26,11 @@ import numpy as np
 
 from pixarmesh.data.schema import CLASS_NAMES
 from pixarmesh.geometry.camera import project_to_pixels
-from pixarmesh.io import atomic_dir, atomic_write_bytes, atomic_write_text
+from pixarmesh.io import atomic_output_dir, atomic_write_bytes, atomic_write_text
 from pixarmesh.perception.instances import mask_box
 
 __all__ = ["ReconstructedObject", "export_reconstruction", "class_colour", "render_meshes", "overlay_masks"]
+RECONSTRUCT_OWNER = "reconstruct"  # the command named in the output folder's manifest
 
 
 @dataclass
@@ -102,18 +107,19 @@ def _png(image: np.ndarray) -> bytes:
 
 
 def export_reconstruction(out: str | Path, perceived, objects: list[ReconstructedObject],
-                          failed: list[dict] | None = None, extra: dict | None = None) -> dict:
+                          failed: list[dict] | None = None, extra: dict | None = None,
+                          inference: Path | None = None, overwrite: bool = False) -> dict:
     """Write the reconstruction of one `PerceivedImage` (module docstring); returns the objects.json content.
 
     `failed` lists the objects that could not be reconstructed (recorded, never dropped); `extra` is
-    merged into objects.json.
+    merged into objects.json; `inference`, a folder, is moved in as `inference/` with the rest.
     """
     import trimesh
 
     scene = trimesh.Scene()
     records = []
     inst = perceived.instances
-    with atomic_dir(out) as tmp:
+    with atomic_output_dir(out, RECONSTRUCT_OWNER, overwrite) as tmp:
         for k, ob in enumerate(objects):
             label = CLASS_NAMES.get(int(ob.class_id), "other")
             name = f"{k:02d}_{label}"
@@ -142,4 +148,6 @@ def export_reconstruction(out: str | Path, perceived, objects: list[Reconstructe
         left = overlay_masks(perceived.image, inst.masks, inst.class_ids)
         right = render_meshes(objects, perceived.K, g.wrd2cam_rect, g.rect_inv, h, w)
         atomic_write_bytes(tmp / "preview.png", _png(np.concatenate([left, right], axis=1)))
+        if inference is not None:
+            shutil.move(str(inference), str(tmp / "inference"))
     return doc

@@ -14,6 +14,8 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from pixarmesh.errors import UserError
+
 __all__ = ["ModelRole", "ROLES", "ModelNotFoundError", "resolve_model", "LoadedModel", "PerceptionModels",
            "load_model", "load_perception_models", "default_device"]
 
@@ -41,7 +43,7 @@ ROLES = {
 }
 
 
-class ModelNotFoundError(FileNotFoundError):
+class ModelNotFoundError(UserError, FileNotFoundError):
     """A perception model is neither a usable local folder nor an available hub id."""
 
 

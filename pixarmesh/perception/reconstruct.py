@@ -24,7 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pixarmesh.perception.export import ReconstructedObject, export_reconstruction
+from pixarmesh.io import check_output_dir
+from pixarmesh.perception.export import RECONSTRUCT_OWNER, ReconstructedObject, export_reconstruction
 from pixarmesh.perception.frontend import PerceptionSettings, perceive_image
 from pixarmesh.perception.models import load_perception_models
 from pixarmesh.perception.runner import read_image
@@ -59,10 +60,11 @@ def placed_objects(pred, infer_dir: Path, scores: np.ndarray) -> tuple[list[Reco
 def reconstruct(image_path, checkpoint, out, depth_model=None, detector=None, segmenter=None, intrinsics=None,
                 device: str | None = None, settings: PerceptionSettings | None = None, models=None,
                 temperature: float = 0.0, seed: int = 0, max_new_tokens: int | None = None,
-                grow_boxes: float | None = None) -> dict:
+                grow_boxes: float | None = None, overwrite: bool = False) -> dict:
     """Reconstruct one photo into `out` (module docstring); returns the objects.json content.
 
     `grow_boxes`: the `infer --grow-boxes` quantile (None: the decoded boxes, as in the paper).
+    `overwrite`: write into a non-empty folder `reconstruct` did not write, replacing only its own entries.
     """
     from pixarmesh.infer.commands import infer
     from pixarmesh.infer.loading import find_run_config
@@ -71,6 +73,7 @@ def reconstruct(image_path, checkpoint, out, depth_model=None, detector=None, se
 
     image_path, out = Path(image_path), Path(out)
     find_run_config(checkpoint)  # FileNotFoundError now, not after perception
+    check_output_dir(out, RECONSTRUCT_OWNER, overwrite)
     check_grow_boxes(grow_boxes)
     image = read_image(image_path)
     own_models = models is None
@@ -85,7 +88,8 @@ def reconstruct(image_path, checkpoint, out, depth_model=None, detector=None, se
     extra = {"source": str(image_path), "checkpoint": str(checkpoint), "grow_boxes": grow_boxes, "warnings": notes}
     if len(p.instances) == 0:  # nothing detected: no scene to infer
         extra["warnings"].append(f"{image_path}: no furniture instance detected ({p.instances.counts})")
-        return export_reconstruction(out, p, [], [], extra={**extra, "coverage": None, "inference": None})
+        return export_reconstruction(out, p, [], [], extra={**extra, "coverage": None, "inference": None},
+                                     overwrite=overwrite)
     out.parent.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix=f".{out.name}.work.", dir=out.parent))
     try:
@@ -98,8 +102,8 @@ def reconstruct(image_path, checkpoint, out, depth_model=None, detector=None, se
         pred = read_prediction(work / "infer" / p.uid)
         objects, failed = placed_objects(pred, work / "infer" / p.uid, p.instances.scores)
         doc = export_reconstruction(out, p, objects, failed,
-                                    extra={**extra, "coverage": summary.get("coverage"), "inference": "inference/"})
-        shutil.move(str(work), str(out / "inference"))
+                                    extra={**extra, "coverage": summary.get("coverage"), "inference": "inference/"},
+                                    inference=work, overwrite=overwrite)
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return doc

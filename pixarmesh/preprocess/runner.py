@@ -28,6 +28,7 @@ import numpy as np
 
 from pixarmesh.io import atomic_write_text
 from pixarmesh.preprocess.mesh_io import MESH_SUFFIXES
+from pixarmesh.progress import progress_bar
 
 __all__ = ["run_preprocess", "discover_inputs", "Job", "NAME_FROM"]
 
@@ -43,18 +44,20 @@ class Job:
     rejected: str  # OUT/<rel>/<stem>.rejected.json
 
 
-def discover_inputs(inputs, out: Path | None = None, include: str | None = None) -> tuple[Path, list[Path]]:
+def discover_inputs(inputs, out: Path | None = None, include: str | None = None,
+                    unreadable: list[dict] | None = None) -> tuple[Path, list[Path]]:
     """(root, mesh paths): a folder searched recursively, a list file (one path per line, blank lines
     and `#` comments skipped, relative paths from the list's folder), or a list of paths. Files under
     `out` are never inputs (an output folder inside the input folder); with `include` (a glob such as
-    "raw_model.obj") only files whose name matches it are."""
+    "raw_model.obj") only files whose name matches it are. An input folder that cannot be read raises
+    PermissionError; each subfolder that cannot be read is appended to `unreadable` (source, reason)."""
     if isinstance(inputs, (list, tuple)):
         paths = [Path(p) for p in inputs]
         root = None
     else:
         src = Path(inputs)
         if src.is_dir():
-            paths = sorted(p for p in src.rglob("*") if p.is_file() and p.suffix.lower() in MESH_SUFFIXES)
+            paths = _walk_meshes(src, unreadable if unreadable is not None else [])
             root = src
         elif src.is_file():
             lines = src.read_text().splitlines()
@@ -72,6 +75,31 @@ def discover_inputs(inputs, out: Path | None = None, include: str | None = None)
     if root is None:
         root = Path(os.path.commonpath([str(p.parent) for p in paths])) if paths else Path.cwd()
     return root.resolve(), paths
+
+
+def _walk_meshes(src: Path, unreadable: list[dict]) -> list[Path]:
+    """Mesh files under `src`, recursively; a subfolder that cannot be listed is recorded, never passed over."""
+    errors: list[OSError] = []
+    paths = []
+    for folder, _, files in os.walk(src, onerror=errors.append):
+        paths += [Path(folder) / f for f in files if Path(f).suffix.lower() in MESH_SUFFIXES]
+    for e in errors:
+        if Path(e.filename) == src:
+            raise PermissionError(e.errno, f"input folder cannot be read ({e.strerror})", str(src))
+        unreadable.append({"source": str(e.filename), "reason": f"{e.filename}: folder cannot be read ({e.strerror})"})
+    return sorted(p for p in paths if p.is_file())
+
+
+def _check_writable(out: Path) -> None:
+    """Raise PermissionError naming `out` now, not after every mesh was processed, when nothing can be written there."""
+    import tempfile
+
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=out, prefix=".write-test."):
+            pass
+    except OSError as e:
+        raise PermissionError(e.errno, f"output folder cannot be written ({e.strerror})", str(out)) from None
 
 
 def _output_name(root: Path, path: Path, name_from: str) -> Path:
@@ -143,7 +171,7 @@ def _stats(values: list[float]) -> dict:
 
 
 def _summary(outcomes: list[dict], failures: list[dict], skipped: int, elapsed: float, info: dict) -> dict:
-    n_unassigned = len(failures)  # inputs that never became a job (output name collisions)
+    n_unassigned = len(failures)  # inputs that never became a job (unreadable folders, output name collisions)
     ok = [o["record"] for o in outcomes if o["status"] == "ok"]
     rejected = [o for o in outcomes if o["status"] == "rejected"]
     failures = failures + [{"source": o["source"], "reason": o["reason"]} for o in outcomes if o["status"] == "failed"]
@@ -171,39 +199,60 @@ def _summary(outcomes: list[dict], failures: list[dict], skipped: int, elapsed: 
 
 
 def _run_pool(todo: list[Job], options: dict, workers: int, bar, work=None) -> list[dict]:
-    """Outcomes of `todo` on `workers` processes, at most `workers` in flight so a crashed worker
-    costs only the meshes it and its neighbours were processing (counted as failures; a fresh pool
-    takes the rest). `work` (default `_process_job`) must be importable by name in a child."""
+    """Outcomes of `todo` on `workers` processes, at most `workers` in flight. When a worker dies, every
+    job in flight then is a suspect (the pool cannot tell whose worker died) and is retried alone in a
+    fresh one-worker pool: only a mesh that kills its worker when alone is counted as failed, and a
+    fresh pool takes the rest. `work` (default `_process_job`) must be importable by name in a child."""
     work = work or _process_job
-    outcomes = []
+    outcomes: list[dict] = []
     pending = list(reversed(todo))
     while pending:
-        ctx = multiprocessing.get_context("spawn")  # no inherited threads or pymeshlab state
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            running = {}
-            broken = False
-            while pending or running:
-                while pending and len(running) < workers and not broken:
-                    job = pending.pop()
-                    running[pool.submit(work, job, options)] = job
-                if not running:
-                    break
-                done, _ = wait(running, return_when=FIRST_COMPLETED)
-                for fut in done:
-                    job = running.pop(fut)
-                    try:
-                        outcomes.append(fut.result())
-                    except BrokenProcessPool:
-                        broken = True
-                        outcomes.append({"source": job.source, "status": "failed",
-                                         "reason": f"{job.source}: worker process died while processing it or a concurrent mesh"})
-                    except Exception as e:  # e.g. a result that could not be sent back
-                        outcomes.append({"source": job.source, "status": "failed", "reason": f"{job.source}: {type(e).__name__}: {e}"})
-                    bar.update(1)
-                    _log_outcome(outcomes[-1])
-            if broken:
-                continue  # fresh pool for the rest
+        suspects = _drain(pending, workers, work, options, bar, outcomes)
+        for job in suspects:
+            if _drain([job], 1, work, options, bar, outcomes):
+                outcomes.append({"source": job.source, "status": "failed",
+                                 "reason": f"{job.source}: worker process died while processing it"})
+                bar.update(1)
+                _log_outcome(outcomes[-1])
     return outcomes
+
+
+def _drain(stack: list[Job], workers: int, work, options: dict, bar, outcomes: list[dict]) -> list[Job]:
+    """Run jobs popped from `stack` in one pool until it is empty or a worker dies; returns the jobs in flight then."""
+    ctx = multiprocessing.get_context("spawn")  # no inherited threads or pymeshlab state
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_exit_with_parent,
+                             initargs=(os.getpid(),)) as pool:
+        running = {}
+        while stack or running:
+            while stack and len(running) < workers:
+                job = stack.pop()
+                running[pool.submit(work, job, options)] = job
+            done, _ = wait(running, return_when=FIRST_COMPLETED)
+            for fut in done:
+                try:
+                    outcome = fut.result()
+                except BrokenProcessPool:
+                    return sorted(running.values(), key=lambda j: j.source)
+                except Exception as e:  # e.g. a result that could not be sent back
+                    outcome = {"source": running[fut].source, "status": "failed",
+                               "reason": f"{running[fut].source}: {type(e).__name__}: {e}"}
+                running.pop(fut)
+                outcomes.append(outcome)
+                bar.update(1)
+                _log_outcome(outcome)
+    return []
+
+
+def _exit_with_parent(parent: int) -> None:
+    """Worker initializer: exit once the run's process is gone (e.g. killed with kill -9), not idle forever."""
+    import threading
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True, name="exit-with-parent").start()
 
 
 def _log_outcome(outcome: dict) -> None:
@@ -221,12 +270,18 @@ def run_preprocess(
     summary (also written to `out/summary.json`). `name_from` ("stem" or "parent", see the module
     docstring) names the outputs; `include` keeps only inputs whose file name matches the glob; `options` go to `process_mesh` (qs, targets, tau, tokenizers,
     hausdorff_samples). Bad inputs are counted, never raised."""
-    from tqdm import tqdm
-
     start = time.perf_counter()
     out = Path(out)
-    root, paths = discover_inputs(inputs, out, include)
+    unreadable: list[dict] = []
+    root, paths = discover_inputs(inputs, out, include, unreadable)
+    if not paths and not unreadable:
+        from pixarmesh.errors import UserError
+
+        raise UserError(f"{inputs}: no mesh files ({' '.join(sorted(MESH_SUFFIXES))})"
+                        + (f" named {include}" if include else "") + " found; nothing to preprocess")
+    _check_writable(out)
     jobs, failures = _jobs(root, paths, out, name_from)
+    failures = unreadable + failures
     for f in failures:
         log.warning("skipped input: %s: %s", f["source"], f["reason"])
     options = {**options, "max_tokens": max_tokens}
@@ -235,7 +290,7 @@ def run_preprocess(
         done = _finished(job)
         (outcomes.append(done) if done else todo.append(job))
     skipped = len(outcomes)
-    with tqdm(total=len(todo), desc="preprocess", unit="mesh", disable=not progress) as bar:
+    with progress_bar(len(todo), "preprocess", "mesh", disable=not progress) as bar:
         if workers <= 1:
             for job in todo:
                 outcomes.append(_process_job(job, options))

@@ -30,6 +30,7 @@ from pathlib import Path
 import torch
 from safetensors.torch import load_file, save_file
 
+from pixarmesh.errors import UserError
 from pixarmesh.io import atomic_dir, atomic_write_text
 
 __all__ = [
@@ -50,7 +51,7 @@ META = "meta.json"
 _STEP_RE = re.compile(r"^step_(\d+)$")
 
 
-class WeightLoadError(RuntimeError):
+class WeightLoadError(UserError, RuntimeError):
     """Weights that do not fit the model, listing every offending key."""
 
 

@@ -431,9 +431,9 @@ def _writer(run_dir: Path):
 def _progress(dist: DistInfo, start: int, stop: int):
     if not dist.is_main or os.environ.get("PIXARMESH_NO_PROGRESS"):
         return None
-    from tqdm import tqdm
+    from pixarmesh.progress import progress_bar
 
-    return tqdm(total=stop, initial=start, desc="train", unit="step", dynamic_ncols=True)
+    return progress_bar(stop, "train", "step", initial=start)
 
 
 def write_history(result: TrainResult, path: Path) -> None:

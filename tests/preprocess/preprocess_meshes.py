@@ -70,3 +70,11 @@ def crash_or_succeed(job, options):
     if "crash" in job.source:
         os._exit(3)
     return {"source": job.source, "status": "ok", "record": {"faces": 1}}
+
+
+def sleep_then_succeed(job, options):
+    """A stand-in worker that is still busy when its run is killed."""
+    import time
+
+    time.sleep(300)
+    return {"source": job.source, "status": "ok", "record": {"faces": 1}}

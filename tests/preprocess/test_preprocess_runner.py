@@ -140,10 +140,9 @@ def test_a_dying_worker_costs_only_its_in_flight_meshes():
     by_source = {o["source"]: o for o in outcomes}
     assert sorted(by_source) == sorted(names) and bar.n == len(names)
     assert by_source["crash"]["status"] == "failed" and "worker process died" in by_source["crash"]["reason"]
-    failed = [o for o in outcomes if o["status"] == "failed"]
-    assert len(failed) <= 2  # the crash and at most the one mesh running beside it
-    assert all("worker process died" in o["reason"] for o in failed)
-    assert all(by_source[n]["status"] == "ok" for n in names[-4:])  # long after the crash: a fresh pool
+    failed = [o["source"] for o in outcomes if o["status"] == "failed"]
+    assert failed == ["crash"]  # the meshes in flight beside it are retried alone, whenever the pool breaks
+    assert all(by_source[n]["status"] == "ok" for n in names if n != "crash")
 
 
 def test_outputs_named_after_the_stem_or_the_parent_folder(tmp_path):
@@ -186,3 +185,79 @@ def test_outputs_named_after_the_stem_or_the_parent_folder(tmp_path):
     assert _output_name(root, root / "cube.obj", "parent").as_posix() == "fut"  # directly under the root: its folder
     with pytest.raises(ValueError, match="name_from must be one of stem, parent"):
         _output_name(root, root / "cube.obj", "folder")
+
+
+def test_an_unreadable_subfolder_is_counted_and_an_unreadable_input_is_an_error(tmp_path, monkeypatch):
+    from pixarmesh.preprocess.runner import discover_inputs
+
+    root = tmp_path / "in"
+    (root / "locked").mkdir(parents=True)
+    shutil.copy(sample_mesh_path("cube.obj"), root / "cube.obj")
+    shutil.copy(sample_mesh_path("cube.obj"), root / "locked" / "hidden.obj")
+    real_scandir = os.scandir
+    blocked = {str(root / "locked")}
+
+    def scandir(path="."):  # as a folder without read permission behaves (the tests may run as root)
+        if str(path) in blocked:
+            raise PermissionError(13, "Permission denied", str(path))
+        return real_scandir(path)
+
+    monkeypatch.setattr(os, "scandir", scandir)
+    unreadable = []
+    _, paths = discover_inputs(root, unreadable=unreadable)
+    assert [p.name for p in paths] == ["cube.obj"]
+    assert unreadable == [{"source": str(root / "locked"),
+                           "reason": f"{root / 'locked'}: folder cannot be read (Permission denied)"}]
+    blocked.add(str(root))
+    with pytest.raises(PermissionError, match="input folder cannot be read") as e:
+        discover_inputs(root)
+    assert e.value.filename == str(root)
+
+
+def test_nothing_to_preprocess_and_an_unwritable_output_fail_before_any_work(tmp_path, capsys):
+    (tmp_path / "empty").mkdir()
+    assert cli.main(["preprocess", str(tmp_path / "empty"), "--out", str(tmp_path / "o"), "--no-progress"]) == 2
+    assert "no mesh files" in capsys.readouterr().err and not (tmp_path / "o").exists()
+    (tmp_path / "in").mkdir()
+    shutil.copy(sample_mesh_path("cube.obj"), tmp_path / "in" / "cube.obj")
+    (tmp_path / "file").write_text("a file, not a folder")
+    assert cli.main(["preprocess", str(tmp_path / "in"), "--out", str(tmp_path / "file" / "out"), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"{tmp_path / 'file' / 'out'}: output folder cannot be written" in err
+
+
+def test_workers_exit_when_the_run_is_killed(tmp_path):
+    """kill -9 of `preprocess` must not leave its pool's workers alive and idle."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "run.py"
+    script.write_text(
+        "import os, sys, time\n"
+        f"sys.path.insert(0, {str(Path(__file__).parent)!r})\n"
+        "from preprocess_meshes import sleep_then_succeed\n"
+        "from pixarmesh.preprocess.runner import Job, _run_pool\n"
+        "class Bar:\n    def update(self, k): pass\n"
+        "if __name__ == '__main__':\n"
+        "    _run_pool([Job(f'j{i}', 'a', 'b', 'c') for i in range(4)], {}, 2, Bar(), work=sleep_then_succeed)\n")
+    parent = subprocess.Popen([sys.executable, str(script)], cwd=tmp_path)
+    workers: list[int] = []
+    deadline = time.monotonic() + 60
+    while len(workers) < 2 and time.monotonic() < deadline:
+        time.sleep(0.2)
+        out = subprocess.run(["pgrep", "-P", str(parent.pid)], capture_output=True, text=True).stdout.split()
+        workers = [int(p) for p in out if Path(f"/proc/{p}/cmdline").read_bytes().find(b"multiprocessing") >= 0]
+    assert len(workers) >= 2, "the pool's workers did not start"
+    os.kill(parent.pid, signal.SIGKILL)
+    parent.wait()
+    deadline = time.monotonic() + 30  # the workers' jobs would run for minutes more
+    while any(Path(f"/proc/{p}").exists() and b"multiprocessing" in Path(f"/proc/{p}/cmdline").read_bytes()
+              for p in workers) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    alive = [p for p in workers if Path(f"/proc/{p}").exists()
+             and b"multiprocessing" in Path(f"/proc/{p}/cmdline").read_bytes()]
+    for p in alive:
+        os.kill(p, signal.SIGKILL)
+    assert not alive, f"workers {alive} outlived the killed run"

@@ -1,7 +1,9 @@
 """Writes a toy world in the packed 3D-FRONT schema (the embedded data of the demo and the tests).
 
-`generate_toy_world(out, scenes, seed)` builds, all at once and atomically (the whole folder appears
-in one rename, or not at all):
+`generate_toy_world(out, scenes, seed)` builds, all at once and atomically (`io.atomic_output_dir`:
+a new folder appears in one rename, or not at all; in a folder holding an earlier toy world only the
+entries below are replaced, so `processed/` and any other file stay; a non-empty folder it did not
+write is refused unless `overwrite`):
 
 - `out/packed/`: a `datasets.DatasetDict` (`train`, `val`, `test`; an empty split is left out) via
   `save_to_disk`, one row per image;
@@ -40,7 +42,7 @@ from pixarmesh.data.toy.predicted import predicted_depth, predicted_masks
 from pixarmesh.data.toy.render import render
 from pixarmesh.data.toy.room import CatalogEntry, make_room
 from pixarmesh.geometry.boxes import transform_points
-from pixarmesh.io import atomic_dir, atomic_write_bytes, atomic_write_text
+from pixarmesh.io import atomic_output_dir, atomic_write_bytes, atomic_write_text, check_output_dir
 
 __all__ = ["generate_toy_world", "make_catalog", "split_of_scenes", "mesh_to_ply_bytes"]
 
@@ -49,6 +51,7 @@ _PALETTE = {1: (0.55, 0.35, 0.2), 2: (0.8, 0.75, 0.65), 3: (0.6, 0.4, 0.25), 4: 
             9: (0.45, 0.3, 0.2), 10: (0.5, 0.35, 0.25), 11: (0.3, 0.6, 0.3), 12: (0.85, 0.85, 0.8),
             13: (0.6, 0.55, 0.5), 14: (0.95, 0.95, 0.95)}
 HIGH_POLY_FRACTION = 0.25
+TOY_OWNER = "make-toy-data"  # the command named in the output folder's manifest
 
 
 def make_catalog(seed: int, scenes: int, models_per_class: int | None = None) -> dict[int, list[CatalogEntry]]:
@@ -151,10 +154,11 @@ def _scene_row(seed: int, s: int, catalog, height: int, width: int, num_objects,
 
 def generate_toy_world(out: str | Path, scenes: int, seed: int = 0, height: int = 484, width: int = 648,
                        num_objects: tuple[int, int] = (3, 8), models_per_class: int | None = None,
-                       test_scenes: int | None = None, val_scenes: int | None = None) -> dict:
+                       test_scenes: int | None = None, val_scenes: int | None = None, overwrite: bool = False) -> dict:
     """Write a toy world with `scenes` rooms (one image each) to `out`; returns the summary dict.
 
     `test_scenes` / `val_scenes`: sizes of those splits (default ~20 % / ~10 %, see `split_of_scenes`).
+    `overwrite`: write into a non-empty folder that holds no toy world, replacing only the toy world's entries.
     """
     import datasets
     from datasets import Dataset, DatasetDict
@@ -165,9 +169,10 @@ def generate_toy_world(out: str | Path, scenes: int, seed: int = 0, height: int 
     if height < 8 or width < 8:
         raise ValueError(f"image size {height}x{width} is too small (at least 8x8)")
     splits = split_of_scenes(scenes, test_scenes, val_scenes)  # checked before anything is written
+    check_output_dir(out, TOY_OWNER, overwrite)
     t0 = time.perf_counter()
     catalog = make_catalog(seed, scenes, models_per_class)
-    with atomic_dir(out) as tmp:
+    with atomic_output_dir(out, TOY_OWNER, overwrite) as tmp:
         for entries in catalog.values():
             for e in entries:
                 atomic_write_bytes(tmp / "meshes" / f"{e.model_id}.ply", mesh_to_ply_bytes(e.vertices, e.faces))
