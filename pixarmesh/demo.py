@@ -122,7 +122,9 @@ def run_demo(out: str | Path = "runs/demo", data: str | Path = "data/toy") -> in
         w = DEMO_WORLD
         _run(["make-toy-data", "--out", str(data), "--scenes", str(w["scenes"]), "--seed", str(w["seed"]),
               "--height", str(w["height"]), "--width", str(w["width"]), "--models-per-class", str(w["models_per_class"]),
-              "--test-scenes", str(w["test_scenes"]), "--val-scenes", str(w["val_scenes"])])
+              "--test-scenes", str(w["test_scenes"]), "--val-scenes", str(w["val_scenes"]), "--overwrite"])
+        if (data / "processed").is_dir():  # the demo's own preprocessing of the previous world: start it over
+            shutil.rmtree(data / "processed")
     _clear_stale_runs(out)
     atomic_write_text(out / STAMP, json.dumps(demo_stamp(), indent=1) + "\n")
     _run(["preprocess", str(data / "meshes"), "--out", str(data / "processed"), "--workers", "2", "--no-progress"])

@@ -7,9 +7,12 @@ tokenizer's vocabulary; `pixarmesh.tokenizers.sequence` assembles `<bos> pose <s
 
 Contract shared by all tokenizers:
 - `encode` quantizes, merges vertices that share a cell, drops degenerate and duplicate faces, and
-  raises `ValueError` (saying what is wrong) on NaN/inf coordinates or face indices out of range;
-- `decode` never raises for any integer sequence: it returns the faces it could build, with valid
-  vertex indices;
+  raises `ValueError` (saying what is wrong) on NaN/inf coordinates, coordinates outside [-1, 1]
+  (beyond `UNIT_CUBE_TOLERANCE`: clamping them would change the shape; normalize the mesh first) or
+  face indices out of range (`check_unit_cube`);
+- `decode` never raises for any sequence: it returns the faces it could build, with valid vertex
+  indices. Its input is read by `token_ids`: an integral number (3 or 3.0) is that id; anything else
+  (3.3, NaN, inf, a string, an id beyond int64) is an invalid id, skipped like any id out of place;
 - `grammar()` accepts every object sequence built from `encode` / `encode_pose` output.
 """
 
@@ -22,7 +25,56 @@ import numpy as np
 
 from pixarmesh.tokenizers.grammar import GrammarBuilder, TokenGrammar
 
-__all__ = ["MeshTokenizer"]
+__all__ = ["MeshTokenizer", "token_ids", "check_unit_cube", "UNIT_CUBE_TOLERANCE"]
+
+UNIT_CUBE_TOLERANCE = 1e-6  # float rounding of a mesh normalized to [-1, 1]; a sub-bin clamp
+
+
+def check_unit_cube(vertices) -> np.ndarray:
+    """`vertices`, or ValueError when a finite coordinate lies outside [-1, 1] (NaN, inf and bad shapes
+    or types are left to the mesh check that follows)."""
+    try:
+        v = np.asarray(vertices, dtype=np.float64)
+    except (TypeError, ValueError):
+        return vertices
+    outside = np.isfinite(v) & (np.abs(v) > 1.0 + UNIT_CUBE_TOLERANCE)
+    if outside.any():
+        raise ValueError(f"{int(outside.any(axis=-1).sum())} vertices lie outside [-1, 1] (max |coordinate| "
+                         f"{float(np.abs(v[outside]).max()):.6g}); normalize the mesh into [-1, 1] before encoding")
+    return v
+
+
+def token_ids(tokens) -> np.ndarray:
+    """Any token container (list, array, tensor) as a flat int64 array for `decode`.
+
+    An integral value is its id; a non-integral or non-finite float, a non-number or an id outside
+    int64 becomes -1, which every parser skips as an invalid id.
+    """
+    try:
+        arr = np.asarray(tokens)
+    except Exception:  # e.g. a tensor on an accelerator, a ragged list: item by item
+        try:
+            arr = np.asarray([_one_id(t) for t in tokens], dtype=np.int64)
+        except TypeError:
+            return np.zeros(0, np.int64)
+    arr = arr.ravel()
+    if arr.dtype == bool or (np.issubdtype(arr.dtype, np.integer) and arr.dtype != np.uint64):
+        return np.ascontiguousarray(arr, dtype=np.int64)
+    if arr.dtype == object or not np.issubdtype(arr.dtype, np.number):
+        return np.asarray([_one_id(t) for t in arr.tolist()], dtype=np.int64)
+    f = arr.astype(np.float64)  # uint64 and floats: exact for every id a vocabulary holds
+    ok = np.isfinite(f) & (f == np.round(f)) & (np.abs(f) < 2.0 ** 62)
+    return np.where(ok, f, -1).astype(np.int64)
+
+
+def _one_id(t) -> int:
+    try:
+        f = float(t)
+    except (TypeError, ValueError):
+        return -1
+    if not (np.isfinite(f) and f == round(f) and abs(f) < 2.0 ** 62):
+        return -1
+    return int(t) if isinstance(t, (int, np.integer)) else int(f)
 
 
 class MeshTokenizer(ABC):

@@ -47,7 +47,7 @@ import numpy as np
 from pixarmesh.geometry.mesh import quantize_mesh
 from pixarmesh.geometry.quantize import dequantize, quantize
 from pixarmesh.tokenizers._bpt_patches import fan_patches, parse_tokens
-from pixarmesh.tokenizers.base import MeshTokenizer
+from pixarmesh.tokenizers.base import MeshTokenizer, check_unit_cube, token_ids
 from pixarmesh.tokenizers.grammar import GrammarBuilder
 
 __all__ = ["BPTTokenizer"]
@@ -99,7 +99,7 @@ class BPTTokenizer(MeshTokenizer):
 
     # --- mesh ---------------------------------------------------------------------------------------
     def encode(self, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-        qv, qf = quantize_mesh(vertices, faces, self.resolution)  # (V, 3), (F, 3) int64
+        qv, qf = quantize_mesh(check_unit_cube(vertices), faces, self.resolution)  # (V, 3), (F, 3) int64
         if qf.shape[0] == 0:
             return np.zeros(0, np.int64)
         rank = np.empty(len(qv), np.int64)
@@ -125,7 +125,7 @@ class BPTTokenizer(MeshTokenizer):
         return tokens
 
     def decode(self, tokens) -> tuple[np.ndarray, np.ndarray]:
-        t = _as_int64(tokens)
+        t = token_ids(tokens)
         codes, faces = parse_tokens(t, self.n_block_ids, self.n_offset_ids, self.eos_id)
         fc = codes[faces]  # (K, 3) vertex codes of each fan face
         ok = (fc[:, 0] != fc[:, 1]) & (fc[:, 1] != fc[:, 2]) & (fc[:, 0] != fc[:, 2])
@@ -142,7 +142,7 @@ class BPTTokenizer(MeshTokenizer):
         return np.stack([block, offset], axis=1).reshape(-1).astype(np.int64)
 
     def decode_pose(self, tokens) -> np.ndarray | None:
-        t = _as_int64(tokens)
+        t = token_ids(tokens)
         if t.shape != (16,):
             return None
         block, offset = t[0::2], t[1::2] - self.offset_base
@@ -193,31 +193,3 @@ class BPTTokenizer(MeshTokenizer):
     def __repr__(self) -> str:
         return (f"BPTTokenizer(resolution={self.resolution}, blocks_per_axis={self.blocks_per_axis}, "
                 f"reference_compat={self.reference_compat}, vocab_size={self.vocab_size})")
-
-
-def _as_int64(tokens) -> np.ndarray:
-    """Any integer sequence (list, array, tensor) as a flat int64 array; ids that do not fit in
-    int64 or are not integers become -1, which every parser ignores."""
-    try:
-        arr = np.asarray(tokens)
-        if arr.dtype == bool or np.issubdtype(arr.dtype, np.signedinteger):
-            return np.ascontiguousarray(arr.astype(np.int64).ravel())
-        if np.issubdtype(arr.dtype, np.unsignedinteger):
-            big = arr > np.iinfo(np.int64).max
-            fits = np.where(big, 0, arr).astype(np.int64)
-            return np.ascontiguousarray(np.where(big, -1, fits).ravel())
-        items = arr.ravel().tolist()
-    except Exception:  # e.g. a tensor on an accelerator or a ragged list: go item by item
-        try:
-            items = list(tokens)
-        except Exception:
-            return np.zeros(0, np.int64)
-    return np.asarray([_one_id(t) for t in items], dtype=np.int64)
-
-
-def _one_id(t) -> int:
-    try:
-        v = int(t)
-    except Exception:
-        return -1
-    return v if -(2 ** 63) <= v < 2 ** 63 else -1

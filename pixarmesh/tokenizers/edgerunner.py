@@ -49,7 +49,7 @@ import numpy as np
 from pixarmesh.geometry.mesh import quantize_mesh
 from pixarmesh.geometry.quantize import dequantize, quantize
 from pixarmesh.tokenizers._edgerunner_traversal import decode_faces, half_edge_neighbors, traverse
-from pixarmesh.tokenizers.base import MeshTokenizer
+from pixarmesh.tokenizers.base import MeshTokenizer, check_unit_cube, token_ids
 from pixarmesh.tokenizers.grammar import GrammarBuilder
 
 __all__ = ["EdgeRunnerTokenizer"]
@@ -83,7 +83,7 @@ class EdgeRunnerTokenizer(MeshTokenizer):
 
     def encode_with_stats(self, vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, int]:
         """(tokens (T,) int64, number of sub-meshes) of a mesh; see the module docstring."""
-        grid, tris = quantize_mesh(vertices, faces, self.resolution)  # (V, 3), (F, 3) int64
+        grid, tris = quantize_mesh(check_unit_cube(vertices), faces, self.resolution)  # (V, 3), (F, 3) int64
         if len(tris) == 0:
             return np.zeros(0, np.int64), 0
         nbr, nbr_edge = half_edge_neighbors(tris, len(grid))  # (F, 3) each
@@ -99,7 +99,7 @@ class EdgeRunnerTokenizer(MeshTokenizer):
         return best, int(best_sub)
 
     def decode(self, tokens: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        toks = _as_int64(tokens)
+        toks = token_ids(tokens)
         n = self.resolution
         keys = decode_faces(toks, self.coord_offset, n, self.l_id, self.r_id, self.bom_id, self.eos_id)
         keys = keys[(keys[:, 0] != keys[:, 1]) & (keys[:, 1] != keys[:, 2]) & (keys[:, 0] != keys[:, 2])]
@@ -154,19 +154,3 @@ class EdgeRunnerTokenizer(MeshTokenizer):
             for i, s in enumerate(chain):
                 builder.allow(s, coords, chain[i + 1] if i + 1 < len(chain) else op)
         return first
-
-
-def _as_int64(tokens) -> np.ndarray:
-    """Any token container as a contiguous (T,) int64 array; values that do not fit become -1."""
-    t = np.asarray(tokens)
-    if t.size == 0:
-        return np.zeros(0, np.int64)
-    t = t.ravel()
-    if np.issubdtype(t.dtype, np.integer) and t.dtype.itemsize <= 8 and t.dtype != np.uint64:
-        return np.ascontiguousarray(t, dtype=np.int64)
-    try:
-        f = t.astype(np.float64)
-    except (TypeError, ValueError):
-        return np.full(t.size, -1, np.int64)
-    ok = np.isfinite(f) & (f == np.round(f)) & (np.abs(f) < 2**62)
-    return np.where(ok, f, -1).astype(np.int64)

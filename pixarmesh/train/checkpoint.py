@@ -5,14 +5,16 @@ Layout under `RUN_DIR/checkpoints/`:
     step_00001000/model.safetensors     weights (the frozen image encoder is never in the state dict)
     step_00001000/training_state.pt     optimizer, step, world size, config (the RNG is reseeded per
                                         micro-batch and the data order is a function of the step)
-    step_00001000/meta.json             step, metrics, file sizes (written last: marks completeness)
+    step_00001000/meta.json             step, metrics, file sizes and SHA-256 checksums (written last:
+                                        marks completeness)
     last -> step_00001000               symlink to the newest checkpoint
     best -> step_00000800               symlink to the best validation checkpoint
 
 A step folder is built under a temporary name and renamed into place, and the symlinks are swapped
 atomically, so a crash leaves either the old or the new checkpoint, never half of one. Resuming walks
-the step folders from the newest down and takes the first that is complete and readable, warning
-about each one it skips. Loading weights into a model reports every missing, unexpected and
+the step folders from the newest down and takes the first that is complete, readable and matches
+the checksums in its meta.json (a same-size corruption is caught too), warning about each one it
+skips. Reading weights for inference checks them against the meta.json beside them, when there is one. Loading weights into a model reports every missing, unexpected and
 shape-mismatched key and fails unless each kind is explicitly allowed: nothing is silently
 re-initialized.
 """
@@ -87,21 +89,41 @@ def resolve_weights_path(path: str | Path) -> Path:
     )
 
 
-def weights_sha256(path: str | Path) -> str:
-    """Hex SHA-256 of the weights file at `path` (see `resolve_weights_path`): which weights made a result."""
+def file_sha256(file: str | Path) -> str:
+    """Hex SHA-256 of a file's bytes."""
     import hashlib
 
     digest = hashlib.sha256()
-    with open(resolve_weights_path(path), "rb") as f:
+    with open(file, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
             digest.update(block)
     return digest.hexdigest()
 
 
+def weights_sha256(path: str | Path) -> str:
+    """Hex SHA-256 of the weights file at `path` (see `resolve_weights_path`): which weights made a result."""
+    return file_sha256(resolve_weights_path(path))
+
+
+def check_files(folder: Path, meta: dict) -> None:
+    """Raise ValueError naming the file when a checkpoint file's size or checksum differs from `meta`."""
+    for name, size in meta.get("sizes", {}).items():
+        actual = (folder / name).stat().st_size
+        if actual != size:
+            raise ValueError(f"{folder / name} has {actual} bytes, expected {size} (truncated?)")
+    for name, expected in meta.get("sha256", {}).items():
+        if file_sha256(folder / name) != expected:
+            raise ValueError(f"{folder / name} does not match the SHA-256 in {folder / META} (corrupted)")
+
+
 def read_weights(path: str | Path) -> dict[str, torch.Tensor]:
-    """Load the state dict at `path` (see `resolve_weights_path`) on the CPU."""
+    """Load the state dict at `path` (see `resolve_weights_path`) on the CPU, checked against its meta.json if any."""
     file = resolve_weights_path(path)
     try:
+        if (file.parent / META).is_file():  # a checkpoint folder: its meta.json records this file
+            meta = json.loads((file.parent / META).read_text())
+            check_files(file.parent, {k: {file.name: meta[k][file.name]} for k in ("sizes", "sha256")
+                                      if file.name in meta.get(k, {})})
         return load_file(str(file))
     except Exception as e:  # safetensors' own error type differs across versions
         raise WeightLoadError(f"{file}: cannot read weights: {e}") from None
@@ -200,7 +222,8 @@ class CheckpointManager:
             save_weights(weights, tmp / WEIGHTS)
             torch.save(training_state, tmp / STATE)
             meta = {"step": step, "metrics": metrics or {},
-                    "sizes": {name: (tmp / name).stat().st_size for name in (WEIGHTS, STATE)}}
+                    "sizes": {name: (tmp / name).stat().st_size for name in (WEIGHTS, STATE)},
+                    "sha256": {name: file_sha256(tmp / name) for name in (WEIGHTS, STATE)}}
             atomic_write_text(tmp / META, json.dumps(meta, indent=2))
         self._point("last", target)
         if is_best:
@@ -229,10 +252,7 @@ class CheckpointManager:
 
     def _read(self, step: int, path: Path) -> LoadedCheckpoint:
         meta = json.loads((path / META).read_text())
-        for name, size in meta.get("sizes", {}).items():
-            actual = (path / name).stat().st_size
-            if actual != size:
-                raise ValueError(f"{path / name} has {actual} bytes, expected {size} (truncated?)")
+        check_files(path, meta)
         weights = load_file(str(path / WEIGHTS))
         state = torch.load(path / STATE, map_location="cpu", weights_only=False)
         return LoadedCheckpoint(path=path, step=int(meta["step"]), weights=weights, training_state=state, meta=meta)

@@ -53,3 +53,38 @@ def test_the_schemas_tokenizer_defaults_are_the_tokenizer_classes_own():
         config_from_dict(Config, {"tokenizer": {"name": "bpt", "resolution": 100}})
     assert TokenizerConfig(name="bpt").options() == {"resolution": 128, "blocks_per_axis": 8, "reference_compat": False}
     assert Config().tokenizer.resolution == 512
+
+
+def _tetrahedron(scale=0.5):
+    import numpy as np
+
+    v = scale * np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], np.float64)
+    return v, np.array([[0, 1, 2], [0, 3, 1], [0, 2, 3], [1, 3, 2]], np.int64)
+
+
+@pytest.mark.parametrize("name", ["edgerunner", "bpt"])
+def test_encode_refuses_vertices_outside_the_unit_cube(name):
+    tok = build_tokenizer(name)
+    v, f = _tetrahedron(0.5)
+    assert len(tok.encode(v, f)) > 0
+    assert len(tok.encode(v * 2.0, f)) > 0  # exactly +-1: inside
+    with pytest.raises(ValueError, match=r"4 vertices lie outside \[-1, 1\] \(max \|coordinate\| 1\.5\)"):
+        tok.encode(v * 3.0, f)  # clamping would flatten the tetrahedron onto the cube's faces
+
+
+@pytest.mark.parametrize("name", ["edgerunner", "bpt"])
+def test_decode_skips_non_integer_ids_and_reads_integral_floats_alike(name):
+    import numpy as np
+
+    tok = build_tokenizer(name)
+    tokens = tok.encode(*_tetrahedron(0.5))
+    v_int, f_int = tok.decode(tokens)
+    v_float, f_float = tok.decode(tokens.astype(np.float64))  # 3.0 is id 3
+    assert np.array_equal(v_int, v_float) and np.array_equal(f_int, f_float)
+    for bad in (0.3, float("nan"), "x"):
+        spoiled = [*tokens.tolist()[:-1], tokens[-1] + bad] if isinstance(bad, float) else [*tokens.tolist()[:-1], bad]
+        as_array = tok.decode(np.asarray(spoiled, dtype=object))
+        as_list = tok.decode(spoiled)
+        without_last = tok.decode(tokens[:-1])  # the non-integer id is skipped as an invalid id, not truncated
+        for got in (as_array, as_list):
+            assert np.array_equal(got[0], without_last[0]) and np.array_equal(got[1], without_last[1])

@@ -47,6 +47,31 @@ def test_corrupt_latest_falls_back_with_warning(tmp_path):
     assert torch.equal(ck.weights["b.bias"], torch.full((3,), 1.0))
 
 
+def _flip_a_weight_byte(path):
+    """Overwrite one float of the tensor data with NaN bits, keeping the file size (a silent storage fault)."""
+    data = bytearray(path.read_bytes())
+    data[-4:] = b"\x00\x00\xc0\x7f"
+    path.write_bytes(bytes(data))
+
+
+def test_same_size_corruption_is_caught_by_the_checksum_and_falls_back(tmp_path):
+    from pixarmesh.train.checkpoint import WeightLoadError, read_weights
+
+    m = CheckpointManager(tmp_path, keep_last=3)
+    m.save(1, weights(1.0), {"step": 1})
+    m.save(2, weights(2.0), {"step": 2})
+    newest = m.dir / "step_00000002" / "model.safetensors"
+    size = newest.stat().st_size
+    _flip_a_weight_byte(newest)
+    assert newest.stat().st_size == size
+    with pytest.warns(UserWarning, match="step_00000002 is unreadable .*does not match the SHA-256"):
+        ck = m.latest_valid()
+    assert ck.step == 1 and torch.equal(ck.weights["b.bias"], torch.full((3,), 1.0))
+    with pytest.raises(WeightLoadError, match="step_00000002/model.safetensors.*does not match the SHA-256"):
+        read_weights(m.dir / "step_00000002")  # inference refuses it too
+    assert torch.equal(read_weights(m.dir / "step_00000001")["b.bias"], torch.full((3,), 1.0))
+
+
 def test_empty_run_dir_has_no_checkpoint(tmp_path):
     assert CheckpointManager(tmp_path).latest_valid() is None
 
