@@ -31,6 +31,7 @@ from pixarmesh.eval.layout import scene_layout_iou
 from pixarmesh.eval.predictions import PredictedImage, PredictionSet, read_predictions
 from pixarmesh.eval.protocol import object_metrics, scene_metrics
 from pixarmesh.geometry.boxes import aabb_corners, transform_points
+from pixarmesh.infer.prediction import PREDICTION_FILE, PredictionError
 from pixarmesh.schema import EvalConfig
 
 __all__ = ["evaluate_predictions", "GTObject"]
@@ -99,6 +100,9 @@ def evaluate_predictions(predictions: str | Path | PredictionSet, data_root: str
                          split: str = "test", device=None, progress: bool = False) -> dict:
     """Metrics of one prediction folder (see the module docstring); plain JSON-ready dict."""
     preds = predictions if isinstance(predictions, PredictionSet) else read_predictions(predictions)
+    if not preds.images and not preds.unreadable:
+        raise PredictionError(f"{preds.root}: no {PREDICTION_FILE} in any subfolder, so nothing to score "
+                              f"(pass the --out folder of `pixarmesh infer` or `pixarmesh baseline`)")
     reader = PackedReader(data_root)
     obj_uids, obj_subset = _subset(reader, split, f"{split}_obj")
     scene_uids, scene_subset = _subset(reader, split, f"{split}_scene")
@@ -182,6 +186,7 @@ def evaluate_predictions(predictions: str | Path | PredictionSet, data_root: str
         "seconds_per_scene": _mean(scene_rows, "seconds"),
         "protocol": {**dataclasses.asdict(cfg), "split": split, "object_subset": obj_subset,
                      "scene_subset": scene_subset, "gt_unreadable_images": len(gt_unreadable),
+                     "pred_unreadable_images": len(preds.unreadable),
                      "object_images": len(obj_uids),
                      "scene_images": len(scene_uids)},
         "eval_seconds": time.perf_counter() - t0,

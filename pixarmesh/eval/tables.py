@@ -36,12 +36,21 @@ def protocol_line(protocol: dict) -> str:
     subsets = " / ".join(p.get(k) or "the whole split" for k in ("object_subset", "scene_subset"))
     n_bad = p.get("gt_unreadable_images") or 0
     unreadable = f"; {n_bad} with GT the reader rejects, NOT scored" if n_bad else ""
+    n_pred = p.get("pred_unreadable_images") or 0
+    if n_pred:
+        unreadable += f"; {n_pred} prediction file(s) unreadable, their objects scored as failed (see metrics.json)"
     small = (f"objects with masks under {p['min_mask_area']} px not scored" if p.get("min_mask_area")
              else "every visible object scored")
     return (f"Protocol: {p['points_per_mesh']} points per mesh, alignment {p['restarts']} restarts x "
             f"{p['object_steps']}/{p['scene_steps']} steps (object/scene) on {p['fit_points']} points, F-score at "
             f"{p['f_threshold']} (squared distance); {p['object_images']} object / {p['scene_images']} scene images "
             f"({subsets}{unreadable}); {small}; {skip}.")
+
+
+def _tables_protocol(runs: list[dict]) -> dict:
+    """The first run's protocol, counting the unreadable prediction files of every run in the table."""
+    return {**runs[0]["protocol"],
+            "pred_unreadable_images": sum(r["protocol"].get("pred_unreadable_images") or 0 for r in runs)}
 
 
 def markdown_tables(runs: list[dict]) -> str:
@@ -55,7 +64,7 @@ def markdown_tables(runs: list[dict]) -> str:
             f"{_f(o['f_score'])} | {_f(r['layout']['box_iou'], 100)} | {_f(r['coverage'], 100, 1)} | "
             f"{_f(r['faces_per_scene'], 1, 0)} | {_f(r['vertices_per_scene'], 1, 0)} | {_f(r['seconds_per_scene'], 1, 1)} |")
     if runs:
-        lines += ["", protocol_line(runs[0]["protocol"])]
+        lines += ["", protocol_line(_tables_protocol(runs))]
     return "\n".join(lines) + "\n"
 
 
@@ -67,7 +76,7 @@ def latex_main_table(runs: list[dict]) -> str:
         label = run_label(r).replace("%", r"\%")
         rows.append(f"{label} & {_f(s['cd'], 1e3, 1)} & {_f(s['cd_s'], 1e3, 1)} & {_f(s['f_score'])} & "
                     f"{_f(o['cd'], 1e3)} & {_f(o['f_score'])} \\\\")
-    protocol = protocol_line(runs[0]["protocol"]) if runs else ""
+    protocol = protocol_line(_tables_protocol(runs)) if runs else ""
     return "\n".join([
         r"\begin{table*}[!ht]", r"\centering", r"\begin{tabular}{lccccc}", r"\toprule",
         r"\multirow{2}{*}{\textbf{Method}} & \multicolumn{3}{c}{\textbf{Scene-level}} & "

@@ -96,10 +96,32 @@ def test_failures_are_counted_and_scored_unless_skip_rule(toy_world, tmp_path):
 
 
 def test_missing_image_counts_every_object(toy_world, tmp_path):
-    (tmp_path / "empty").mkdir()
-    res = evaluate_predictions(tmp_path / "empty", toy_world, SMALL)
+    uid = write_perfect_predictions(toy_world, tmp_path / "part")[0][0]
+    doc = json.loads((tmp_path / "part" / uid / "prediction.json").read_text())
+    (tmp_path / "part" / uid).rename(tmp_path / "part" / "another-image")  # a prediction, but not of this image
+    (tmp_path / "part" / "another-image" / "prediction.json").write_text(json.dumps({**doc, "uid": "another-image"}))
+    res = evaluate_predictions(tmp_path / "part", toy_world, SMALL)
     assert res["coverage"] == 0.0 and res["failures"]["image not predicted"] == res["objects_expected"] > 0
     assert res["object"]["f_score"] == 0.0 and res["scene"]["f_score"] == 0.0
+
+
+def test_an_empty_prediction_folder_is_an_error_not_a_table_of_zeros(toy_world, tmp_path):
+    from pixarmesh.infer.prediction import PredictionError
+
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(PredictionError, match=r"empty: no prediction.json in any subfolder, so nothing to score"):
+        evaluate_predictions(tmp_path / "empty", toy_world, SMALL)
+
+
+def test_an_unreadable_prediction_file_is_counted_in_the_protocol_line(toy_world, tmp_path):
+    from pixarmesh.eval.tables import markdown_tables
+
+    written = write_perfect_predictions(toy_world, tmp_path / "pred")
+    (tmp_path / "pred" / written[0][0] / "prediction.json").write_text("{not json")
+    res = evaluate_predictions(tmp_path / "pred", toy_world, SMALL)
+    assert list(res["unreadable_images"]) == [written[0][0]]
+    line = markdown_tables([res]).splitlines()[-1]
+    assert line.startswith("Protocol:") and "1 prediction file(s) unreadable, their objects scored as failed" in line
 
 
 def test_cli_writes_metrics_and_tables(toy_world, tmp_path):
