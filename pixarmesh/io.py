@@ -20,6 +20,7 @@ Two folder helpers:
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import shutil
@@ -46,13 +47,21 @@ def _public(path: str | os.PathLike, is_dir: bool) -> None:
     os.chmod(path, (0o777 if is_dir else 0o666) & ~_umask())
 
 
+def _make_parent(path: Path) -> None:
+    """Create `path`'s folder; a file in the way is an error naming the target, not a bare 'File exists'."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise NotADirectoryError(errno.ENOTDIR, "cannot create its folder: a file is in the way", str(path)) from None
+
+
 @contextlib.contextmanager
 def atomic_open(path: str | os.PathLike, mode: str = "wb") -> Iterator:
     """Open a temporary file beside `path`; on a clean exit it replaces `path`, on error it vanishes."""
     if "w" not in mode:
         raise ValueError(f"atomic_open writes only, got mode {mode!r}")
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    _make_parent(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         _public(tmp, is_dir=False)
@@ -78,7 +87,7 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
 
 
 def _temp_dir_beside(path: Path, tag: str = "") -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
+    _make_parent(path)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.{tag}", suffix=".tmp", dir=path.parent))
     _public(tmp, is_dir=True)
     return tmp

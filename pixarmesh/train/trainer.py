@@ -40,6 +40,7 @@ from torch.nn.parallel import DistributedDataParallel
 
 from pixarmesh.config import config_to_dict, save_config
 from pixarmesh.data.batching import BatchPlan, micro_batches, padding_fraction
+from pixarmesh.errors import UserError
 from pixarmesh.models.precision import autocast, autocast_dtype
 from pixarmesh.schema import Config
 from pixarmesh.train.checkpoint import CheckpointManager, load_state_into, read_weights
@@ -160,7 +161,10 @@ class ObjectTrainingData:
         self.pad_id = tokenizer.pad_id
         self.lengths = self.dataset.lengths()
         if len(self.dataset) == 0:
-            raise ValueError(f"{cfg.data.root} [{split}]: no usable objects (skipped: {dict(self.dataset.skipped)})")
+            processed = Path(cfg.data.root) / cfg.data.processed_dir
+            raise ValueError(f"{cfg.data.root} [{split}]: no usable objects (skipped: {dict(self.dataset.skipped)}); "
+                             f"processed meshes are read from {processed} (`pixarmesh preprocess "
+                             f"{Path(cfg.data.root) / 'meshes'} --out {processed}` writes them)")
 
     def __len__(self) -> int:
         return len(self.dataset)
@@ -194,6 +198,8 @@ def train(cfg: Config, data: TrainingData | None = None, val_data: TrainingData 
     own_dist = dist is None
     dist = dist or init_distributed(timeout_minutes=t.dist_timeout_minutes)
     run_dir = Path(t.run_dir)
+    if run_dir.exists() and not run_dir.is_dir():  # fail now, not after the data and the model are built
+        raise UserError(f"train.run_dir {run_dir} is a file, not a folder; choose another run_dir")
     tokenizer = tokenizer or tokenizer_from_config(cfg.tokenizer)
     data = data if data is not None else _default_data(cfg, cfg.data.train_split, tokenizer)
     if val_data is None and t.val_every > 0:
