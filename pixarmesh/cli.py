@@ -377,6 +377,7 @@ def _run_baseline(args: argparse.Namespace) -> int:
 # The one error path (module docstring).
 
 EXPECTED_ERRORS = (UserError, OSError, ValueError)
+UsageError = UserError  # the name a subcommand's own option check may raise it under
 
 
 def error_line(e: BaseException) -> str:

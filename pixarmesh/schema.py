@@ -130,7 +130,7 @@ class TrainConfig:
     max_steps: int = param(30000, "optimizer steps", check=">= 1")
     global_batch_size: int = param(64, "sequences per optimizer step over all ranks and accumulation", check=">= 1")
     micro_batch_size: int = param(8, "sequences per forward pass on one rank", check=">= 1")
-    lr: float = param(1e-4, "peak learning rate (AdamW)", check="> 0")
+    lr: float = param(1e-4, "peak learning rate (AdamW; 0 keeps the weights as initialized)", check=">= 0")
     min_lr: float = param(1e-5, "learning rate at the end of the cosine decay", check=">= 0")
     warmup_steps: int = param(500, "linear warm-up steps", check=">= 0")
     weight_decay: float = param(0.1, "AdamW weight decay, applied to matrices only", check=">= 0")

@@ -133,8 +133,8 @@ def test_validation_errors(tmp_path):
 
 @pytest.mark.parametrize("override, message", [
     ("train.grad_clip=-1", r"train\.grad_clip must be > 0, got -1\.0"),
-    ("train.lr=.inf", r"train\.lr must be > 0, got inf"),
-    ("train.lr=.nan", r"train\.lr must be > 0, got nan"),
+    ("train.lr=.inf", r"train\.lr must be >= 0, got inf"),
+    ("train.lr=.nan", r"train\.lr must be >= 0, got nan"),
     ("eval.restarts=0", r"eval\.restarts must be >= 1, got 0"),
     ("train.betas=[0.9, 1.5]", r"train\.betas must be in \[0, 1\), got \(0\.9, 1\.5\)"),
     ("model.dropout=1", r"model\.dropout must be in \[0, 1\), got 1\.0"),
@@ -153,7 +153,7 @@ def test_every_violation_is_reported_at_once(tmp_path):
         load_config(c, ["data.object_points=0", "model.n_layer=two"])
     text = str(e.value)
     assert text.startswith("5 config errors")
-    for part in (f"{c}: train.lr must be > 0", f"{c}: unknown key 'max_stepz'", f"{c}: eval.restarts must be >= 1",
+    for part in (f"{c}: train.lr must be >= 0", f"{c}: unknown key 'max_stepz'", f"{c}: eval.restarts must be >= 1",
                  "'data.object_points=0': data.object_points must be >= 1", "model.n_layer must be int"):
         assert part in text
 
