@@ -159,3 +159,13 @@ def test_overwrite_replaces_only_the_commands_own_outputs(sandbox, tmp_path):
                  "--overwrite"]) == 0
     after = _checksums(home)
     assert {k: after[k] for k in before} == before
+
+
+def test_path_arguments_are_paths_not_yaml_values(sandbox, capsys, monkeypatch):
+    from pixarmesh.infer.loading import inference_config
+
+    for name in ("2024", "toy #8", "null", "yes", "[a]"):
+        assert inference_config(None, name, "gt", "gt").data.root == name
+    monkeypatch.chdir(sandbox)
+    assert main(["infer", "--checkpoint", "run", "--data", "2024", "--out", "o8"]) == 2
+    assert capsys.readouterr().err == "error: 2024: packed dataset folder not found\n"
