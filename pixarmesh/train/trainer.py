@@ -244,6 +244,9 @@ def train(cfg: Config, data: TrainingData | None = None, val_data: TrainingData 
     best_val = resumed.meta.get("metrics", {}).get("best_val_loss", math.inf) if resumed else math.inf
     batches = iter(loader)
     progress = _progress(dist, start, t.max_steps)
+    if start >= t.max_steps and dist.is_main:  # a finished run: say so rather than exit silently
+        _log_line(progress, f"nothing to train: {run_dir} is already at step {start} of train.max_steps "
+                            f"{t.max_steps} (raise train.max_steps to train further)")
     mesh_head = t.mesh_head_tokens if t.mesh_head_weight != 1.0 else 0  # head loss only when it is weighted
     amp = autocast_dtype(t.precision, dist.device)  # bf16 or None (fp32)
     try:

@@ -94,6 +94,16 @@ def test_two_process_ddp_matches_one_process(tmp_path):
     assert ddp_losses == pytest.approx(single_losses, rel=1e-4)
 
 
+def test_a_finished_run_says_there_is_nothing_to_train(tmp_path, capsys):
+    cfg = tiny_cfg(tmp_path / "f", max_steps=2)
+    tok, data = data_for(cfg)
+    train(cfg, data, tokenizer=tok)
+    capsys.readouterr()
+    again = train(cfg, data, tokenizer=tok)
+    assert again.step == 2
+    assert f"nothing to train: {tmp_path / 'f'} is already at step 2 of train.max_steps 2" in capsys.readouterr().out
+
+
 def test_stage2_starts_from_stage1_weights_strictly(tmp_path):
     s1 = tiny_cfg(tmp_path / "s1", stage=1, max_steps=2)
     tok, data1 = data_for(s1, stage=1)
