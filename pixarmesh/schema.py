@@ -46,7 +46,8 @@ class DataConfig:
 
 
 # Each tokenizer's own settings (the defaults of its class; tests/tokenizers/test_registry.py keeps them equal)
-TOKENIZER_DEFAULTS = {"edgerunner": {"resolution": 512}, "bpt": {"resolution": 128, "blocks_per_axis": 8}}
+TOKENIZER_DEFAULTS = {"edgerunner": {"resolution": 512, "order": "compact"},
+                      "bpt": {"resolution": 128, "blocks_per_axis": 8}}
 
 
 @dataclass
@@ -57,6 +58,9 @@ class TokenizerConfig:
     blocks_per_axis: int | None = param(None, "BPT only: blocks per axis; offsets per axis = resolution / blocks "
                                               "(null: 8)")
     reference_compat: bool = param(False, "BPT only: emit the released BPT weights' exact token stream")
+    order: Literal["compact", "meto"] | None = param(None, "EdgeRunner only: face traversal; meto: EdgeRunner's own "
+                                                           "tokenizer's exact streams (the released weights'), "
+                                                           "compact: shorter, input winding kept (null: compact)")
 
     def __post_init__(self) -> None:
         # unset settings take the named tokenizer's own, so every config (and a saved run) names its vocabulary
@@ -77,6 +81,8 @@ class TokenizerConfig:
         out = {"resolution": self.resolution}
         if self.name == "bpt":
             out.update(blocks_per_axis=self.blocks_per_axis, reference_compat=self.reference_compat)
+        if self.name == "edgerunner":
+            out.update(order=self.order)
         return {k: v for k, v in out.items() if v is not None}
 
 

@@ -3,5 +3,6 @@
 tokenizer:
   name: edgerunner
   resolution: 512
+  order: meto  # EdgeRunner's own traversal: the streams the released base was trained on
 model:
   conditioning: prefix

@@ -38,7 +38,16 @@ fewer open sides (Warnsdorff's rule), then on a tie keeps turning one way (a spi
 along the boundary) or, at a split, takes the side whose boundary loop is shorter; the other side is
 restarted later as a new sub-mesh. Both handednesses are tried and the shorter stream is kept.
 Boundary, non-manifold and inconsistently oriented edges behave as borders, so every input face is
-emitted exactly once and keeps its orientation.
+emitted exactly once and keeps its orientation. This is `order="compact"`, the default.
+
+`order="meto"` emits instead exactly the stream of EdgeRunner's own tokenizer `meto`, on whose
+streams the released EdgeRunner weights were trained (`_edgerunner_meto`). The mesh is taken as given
+(vertices quantized one by one, none merged, no face dropped, as meto does), faces are walked in
+meto's order with its gate, split and tie rules, and a face whose winding disagrees with the face it
+is entered from is flipped. The ids are the same (they are meto's model-level ids), and so is the
+decoder. On the 37 reference meshes meto's streams are 1.4 % longer than compact's (up to 4.7 %:
+more sub-meshes), except where windings disagree (22 % shorter on an icosphere with every 7th face
+reversed: meto flips those faces, compact keeps them and ends strips there).
 Decoding merges vertices by grid cell and never raises, whatever the integer sequence.
 """
 
@@ -46,8 +55,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from pixarmesh.geometry.mesh import quantize_mesh
+from pixarmesh.geometry.mesh import quantize_mesh, validate_mesh
 from pixarmesh.geometry.quantize import dequantize, quantize
+from pixarmesh.tokenizers._edgerunner_meto import meto_tokens
 from pixarmesh.tokenizers._edgerunner_traversal import decode_faces, half_edge_neighbors, traverse
 from pixarmesh.tokenizers.base import MeshTokenizer
 from pixarmesh.tokenizers.grammar import GrammarBuilder
@@ -66,16 +76,21 @@ class EdgeRunnerTokenizer(MeshTokenizer):
     coord_offset = 6
     pose_length = 24
 
-    def __init__(self, resolution: int = 512):
+    orders = ("compact", "meto")  # face traversals; see the module docstring
+
+    def __init__(self, resolution: int = 512, order: str = "compact"):
         resolution = int(resolution)
         if resolution < 2:
             raise ValueError(f"edgerunner resolution must be at least 2, got {resolution}")
+        if order not in self.orders:
+            raise ValueError(f"edgerunner order must be one of {', '.join(self.orders)}, got {order!r}")
         self.resolution = resolution
+        self.order = order
         self.sep_id = self.coord_offset + resolution
         self.vocab_size = self.sep_id + 1
 
     def settings(self) -> dict:
-        return {"resolution": self.resolution}
+        return {"resolution": self.resolution, "order": self.order}
 
     # --- mesh -------------------------------------------------------------------------------------
     def encode(self, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -83,6 +98,11 @@ class EdgeRunnerTokenizer(MeshTokenizer):
 
     def encode_with_stats(self, vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, int]:
         """(tokens (T,) int64, number of sub-meshes) of a mesh; see the module docstring."""
+        if self.order == "meto":
+            v, f = validate_mesh(vertices, faces)
+            tokens = meto_tokens(quantize(v, self.resolution), f, self.coord_offset, self.l_id, self.r_id,
+                                 self.bom_id)[0]
+            return tokens, int(np.count_nonzero(tokens == self.bom_id))
         grid, tris = quantize_mesh(vertices, faces, self.resolution)  # (V, 3), (F, 3) int64
         if len(tris) == 0:
             return np.zeros(0, np.int64), 0
