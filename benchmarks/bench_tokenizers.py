@@ -6,9 +6,17 @@ Faces are counted after `quantize_mesh` at each tokenizer's resolution. Times ar
 `--repeats` runs after one warm-up call (which also loads numba's compiled code). Each row also says
 whether `decode(encode(m))` gave back exactly the quantized face set.
 
-    .venv/bin/python benchmarks/bench_tokenizers.py [--tokenizers edgerunner,bpt] [--repeats 7]
+    .venv/bin/python benchmarks/bench_tokenizers.py [--repeats 7]
 
-Prints a table and writes `benchmarks/results/bench_tokenizers.json`. A tokenizer that fails to
+A tokenizer is named `NAME` or `NAME:OPTION=VALUE` (e.g. `edgerunner:order=meto`, EdgeRunner's own
+traversal). A second table runs `edgerunner:order=meto` on the meshes of the reference fixture
+(`tests/fixtures/edgerunner_meto.npz`: what EdgeRunner's `meto` consumed, placed at bin centres) and
+puts its times beside the reference's recorded ones (`edgerunner_meto_timings.json`, C++ via pybind11
+on a 2-core AMD EPYC VM), with whether the stream is the reference's token for token.
+
+    .venv/bin/python benchmarks/bench_tokenizers.py [--tokenizers edgerunner,edgerunner:order=meto,bpt]
+
+Prints the tables and writes `benchmarks/results/bench_tokenizers.json`. A tokenizer that fails to
 build (e.g. its module does not import) gets one row saying so instead of being left out.
 """
 
@@ -36,6 +44,15 @@ from pixarmesh.io import atomic_write_text  # noqa: E402
 from pixarmesh.tokenizers import available_tokenizers, build_tokenizer  # noqa: E402
 
 SCANS = ("bunny.obj", "bunny10k_textured.obj", "bone.ply", "cow.obj", "airplane.obj")
+TOKENIZERS = ("edgerunner", "edgerunner:order=meto", "bpt")
+FIXTURES = ROOT / "tests" / "fixtures"
+
+
+def build_named(spec: str):
+    """The tokenizer `NAME` or `NAME:OPTION=VALUE`."""
+    name, _, option = spec.partition(":")
+    key, _, value = option.partition("=")
+    return build_tokenizer(name, **({key: value} if key else {}))
 
 
 def sample_mesh_dir() -> Path | None:
@@ -97,10 +114,43 @@ def bench_one(tok, name, v, f, repeats: int) -> dict:
     return row
 
 
+def bench_meto_reference(repeats: int) -> list[dict]:
+    """order 'meto' on the reference fixture's meshes, beside the reference's recorded times."""
+    tok = build_tokenizer("edgerunner", order="meto")
+    reference = json.loads((FIXTURES / "edgerunner_meto_timings.json").read_text())
+    rows = []
+    with np.load(FIXTURES / "edgerunner_meto.npz") as z:
+        for name, ref in sorted(reference.items(), key=lambda kv: kv[1]["faces"]):
+            v = dequantize(z[f"{name}/vertices"].astype(np.int64), tok.resolution)
+            f, expected = z[f"{name}/faces"].astype(np.int64), z[f"{name}/tokens"].astype(np.int64)
+            rows.append({"mesh": name, **_timed_meto(tok, v, f, expected, repeats),
+                         "reference_encode_ms": ref["encode_ms"], "reference_decode_ms": ref["decode_ms"]})
+    return rows
+
+
+def _timed_meto(tok, v, f, expected, repeats: int) -> dict:
+    tokens = tok.encode(v, f)  # warm-up
+    return {"faces": int(len(f)), "tokens": int(len(tokens)), "same_tokens": bool(np.array_equal(tokens, expected)),
+            "encode_ms": _median_ms(lambda: tok.encode(v, f), repeats),
+            "decode_ms": _median_ms(lambda: tok.decode(tokens), repeats)}
+
+
+def print_meto_reference(rows: list[dict]) -> None:
+    header = f"{'meto fixture mesh':<28} {'faces':>6} {'tokens':>7} {'enc ms':>7} {'ref enc':>8} " \
+             f"{'dec ms':>7} {'ref dec':>8} same"
+    print()
+    print(header)
+    print("-" * len(header))
+    for r in rows:
+        print(f"{r['mesh']:<28} {r['faces']:>6} {r['tokens']:>7} {r['encode_ms']:>7.3f} "
+              f"{r['reference_encode_ms']:>8.3f} {r['decode_ms']:>7.3f} {r['reference_decode_ms']:>8.3f} "
+              f"{'yes' if r['same_tokens'] else 'NO'}")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--tokenizers", default=",".join(available_tokenizers()),
-                    help="comma-separated tokenizer names (default: all registered)")
+    ap.add_argument("--tokenizers", default=",".join(TOKENIZERS),
+                    help=f"comma-separated NAME or NAME:OPTION=VALUE (registered: {', '.join(available_tokenizers())})")
     ap.add_argument("--repeats", type=int, default=7, help="timed runs per measurement (median)")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "bench_tokenizers.json"))
     args = ap.parse_args(argv)
@@ -109,7 +159,7 @@ def main(argv=None) -> int:
     rows = []
     for tname in [t.strip() for t in args.tokenizers.split(",") if t.strip()]:
         try:
-            tok = build_tokenizer(tname)
+            tok = build_named(tname)
         except Exception as exc:
             rows.append({"tokenizer": tname, "error": f"failed to build: {type(exc).__name__}: {exc}"})
             continue
@@ -120,21 +170,24 @@ def main(argv=None) -> int:
                 rows.append({"tokenizer": tname, "mesh": name, "error": f"{type(exc).__name__}: {exc}",
                              "trace": traceback.format_exc(limit=3)})
 
-    header = f"{'tokenizer':<11} {'mesh':<28} {'faces':>7} {'tokens':>8} {'ratio':>7} {'sub':>5} " \
+    header = f"{'tokenizer':<21} {'mesh':<28} {'faces':>7} {'tokens':>8} {'ratio':>7} {'sub':>5} " \
              f"{'enc ms':>8} {'dec ms':>8} exact"
     print(header)
     print("-" * len(header))
     for r in rows:
         if "error" in r:
-            print(f"{r['tokenizer']:<11} {r.get('mesh', '-'):<28} ERROR {r['error']}")
+            print(f"{r['tokenizer']:<21} {r.get('mesh', '-'):<28} ERROR {r['error']}")
             continue
-        print(f"{r['tokenizer']:<11} {r['mesh']:<28} {r['faces']:>7} {r['tokens']:>8} {r['ratio']:>7.4f} "
+        print(f"{r['tokenizer']:<21} {r['mesh']:<28} {r['faces']:>7} {r['tokens']:>8} {r['ratio']:>7.4f} "
               f"{r.get('submeshes', ''):>5} {r['encode_ms']:>8.2f} {r['decode_ms']:>8.2f} "
               f"{'yes' if r['exact_round_trip'] else 'NO'}")
     for n in notes:
         print("note:", n)
+    meto_rows = bench_meto_reference(args.repeats)
+    print_meto_reference(meto_rows)
     result = {"benchmark": "bench_tokenizers", "repeats": args.repeats, "python": platform.python_version(),
-              "machine": platform.machine(), "processor": platform.processor(), "rows": rows, "notes": notes}
+              "machine": platform.machine(), "processor": platform.processor(), "rows": rows, "notes": notes,
+              "meto_reference_rows": meto_rows}
     atomic_write_text(args.out, json.dumps(result, indent=2))
     print(f"wrote {args.out}")
     return 0

@@ -3,8 +3,9 @@
 Source: `../shared/reference/tokenizer-fixtures/` (`edgerunner_meto.jsonl`, the EdgeRunner pipeline
 with `clean_mesh`, and `edgerunner_meto_noclean.jsonl`, without it; see
 `tests/fixtures/edgerunner_meto.md`). Kept per mesh, stripped of everything else: the integer
-vertices and faces the reference consumed, its model-level tokens (`tokens_model`) and its face
-order. All clean records are kept; of the no-clean ones, those whose consumed mesh differs from the
+vertices and faces the reference consumed, its model-level tokens (`tokens_model`), its face
+order; and, in `edgerunner_meto_timings.json`, its recorded encode / decode times of the clean
+records (for `benchmarks/bench_tokenizers.py`). All clean records are kept; of the no-clean ones, those whose consumed mesh differs from the
 clean one's (raw duplicate, degenerate and non-manifold input), under the key prefix `noclean:`.
 
     .venv/bin/python scripts/make_meto_fixture.py [--src DIR] [--out tests/fixtures/edgerunner_meto.npz]
@@ -57,6 +58,9 @@ def main(argv=None) -> int:
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays)
     Path(args.out).write_bytes(buf.getvalue())
+    timings = {r["name"]: {"faces": r["num_faces"], "encode_ms": r["encode_ms"], "decode_ms": r["decode_ms"]}
+               for r in clean}
+    Path(args.out).with_name("edgerunner_meto_timings.json").write_text(json.dumps(timings, indent=1) + "\n")
     print(f"wrote {len(clean)} clean + {len(kept_raw)} no-clean meshes to {args.out} ({len(buf.getvalue()) // 1024} KiB)")
     return 0
 

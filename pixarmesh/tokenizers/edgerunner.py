@@ -45,9 +45,9 @@ streams the released EdgeRunner weights were trained (`_edgerunner_meto`). The m
 (vertices quantized one by one, none merged, no face dropped, as meto does), faces are walked in
 meto's order with its gate, split and tie rules, and a face whose winding disagrees with the face it
 is entered from is flipped. The ids are the same (they are meto's model-level ids), and so is the
-decoder. On the 37 reference meshes meto's streams are 1.4 % longer than compact's (up to 4.7 %:
-more sub-meshes), except where windings disagree (22 % shorter on an icosphere with every 7th face
-reversed: meto flips those faces, compact keeps them and ends strips there).
+decoder. Over the 37 reference meshes meto's streams are 1.4 % longer than compact's (up to 6 %:
+more sub-meshes); they are shorter on 4 of them, by up to 22 % where windings disagree (meto flips
+those faces, compact keeps them and ends its strips there).
 Decoding merges vertices by grid cell and never raises, whatever the integer sequence.
 """
 
