@@ -69,6 +69,33 @@ def test_decoding_a_reference_stream_gives_the_consumed_triangles(name):
     assert face_key_set(v, f) == face_key_set(dequantize(m["vertices"], 512), m["faces"])
 
 
+def test_faces_with_equal_centres_come_in_libstdcxx_order():
+    """200 separate triangles around one centre: meto's face sort sees 200 equal keys, and g++'s
+    `std::sort` (its recorded permutation of 200 equal keys) decides the order, not input order. Each
+    lone triangle is a sub-mesh from its gate, slot 2 (borders sort in descending slot order):
+    `BOM tri[2] tri[0] tri[1]`."""
+    import json
+
+    cases = json.loads((REPO / "tests" / "fixtures" / "stl_sort_gcc12.json").read_text())["cases"]
+    gcc = next(c["sort"] for c in cases if len(c["keys"]) == 200 and set(c["keys"]) == {0})
+    rng = np.random.default_rng(3)
+    a, b = rng.integers(-40, 41, (2, 200, 3))
+    grid = (256 + np.stack([a, b, -a - b], axis=1)).reshape(-1, 3)  # (600, 3): every centre is 256
+    faces = np.arange(600).reshape(200, 3)  # no shared vertex index: 200 components
+    tokens = TOK.encode(dequantize(grid, 512), faces)
+    expected = np.concatenate([np.r_[5, 6 + grid[faces[f, [2, 0, 1]]].reshape(-1)] for f in gcc])
+    assert gcc != list(range(200)) and np.array_equal(tokens, expected)
+
+
+def test_meto_object_sequences_are_in_the_grammar():
+    from pixarmesh.tokenizers.sequence import build_object_sequence
+
+    corners = np.array([[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)])
+    for name in CLEAN:
+        seq, _ = build_object_sequence(TOK, corners, MESHES[name]["tokens"])
+        assert TOK.grammar().accepts(seq), name
+
+
 def test_split_vertices_stay_apart():
     """`clean_mesh` splits non-manifold vertices in place: two indices share a cell, and meto keeps
     them apart (the compact order, which merges cells, gives another stream)."""
