@@ -8,6 +8,7 @@ float input.
 
 from __future__ import annotations
 
+import typing
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +20,7 @@ from pixarmesh.geometry.mesh import face_key_set
 from pixarmesh.geometry.quantize import dequantize
 from pixarmesh.tokenizers import build_tokenizer, has_default_settings
 from pixarmesh.tokenizers._edgerunner_meto import meto_tokens
+from pixarmesh.tokenizers.edgerunner import EdgeRunnerTokenizer
 
 REPO = Path(__file__).resolve().parents[2]
 TOK = build_tokenizer("edgerunner", order="meto")
@@ -148,6 +150,8 @@ def test_config_order_reaches_the_tokenizer_and_the_paper_configs_use_meto():
     from pixarmesh.tokenizers import tokenizer_from_config
 
     assert TokenizerConfig().options() == {"resolution": 512, "order": "compact"}
+    order_type = typing.get_type_hints(TokenizerConfig)["order"]
+    assert typing.get_args(typing.get_args(order_type)[0]) == EdgeRunnerTokenizer.orders
     assert tokenizer_from_config(TokenizerConfig(order="meto")).order == "meto"
     assert "order" not in TokenizerConfig(name="bpt").options()
     with pytest.raises(ConfigError, match="order"):
