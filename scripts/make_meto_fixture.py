@@ -4,7 +4,9 @@ Source: `../shared/reference/tokenizer-fixtures/` (`edgerunner_meto.jsonl`, the 
 with `clean_mesh`, and `edgerunner_meto_noclean.jsonl`, without it; see
 `tests/fixtures/edgerunner_meto.md`). Kept per mesh, stripped of everything else: the integer
 vertices and faces the reference consumed, its model-level tokens (`tokens_model`), its face
-order; and, in `edgerunner_meto_timings.json`, its recorded encode / decode times of the clean
+order; for the clean meshes on which `geometry.quantize` of the float input the reference received is
+not the bins it consumed (float32 rounding across a bin edge), that input; and, in
+`edgerunner_meto_timings.json`, its recorded encode / decode times of the clean
 records (for `benchmarks/bench_tokenizers.py`). All clean records are kept; of the no-clean ones, those whose consumed mesh differs from the
 clean one's (raw duplicate, degenerate and non-manifold input), under the key prefix `noclean:`.
 
@@ -16,11 +18,16 @@ from __future__ import annotations
 import argparse
 import io
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from pixarmesh.geometry.quantize import quantize  # noqa: E402
+
 SRC = ROOT.parent / "shared" / "reference" / "tokenizer-fixtures"
 
 
@@ -29,12 +36,16 @@ def _records(path: Path) -> list[dict]:
 
 
 def _arrays(prefix: str, r: dict) -> dict[str, np.ndarray]:
-    return {
+    out = {
         f"{prefix}{r['name']}/vertices": np.array(r["consumed_vertices_int"], np.uint16),  # (V, 3) bins 0..511
         f"{prefix}{r['name']}/faces": np.array(r["consumed_faces"], np.int32),  # (F, 3)
         f"{prefix}{r['name']}/tokens": np.array(r["tokens_model"], np.uint16),  # (T,) model-level ids
         f"{prefix}{r['name']}/face_order": np.array(r["face_order"], np.int32),  # (F,) input face indices
     }
+    floats = np.array(r["input_vertices"], np.float64)
+    if not prefix and not np.array_equal(quantize(floats, 512), out[f"{r['name']}/vertices"]):
+        out[f"{r['name']}/input_vertices"] = floats  # (V, 3) where meto's float32 rule is not floor's
+    return out
 
 
 def _same_mesh(a: dict, b: dict) -> bool:

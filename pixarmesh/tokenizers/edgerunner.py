@@ -42,9 +42,9 @@ emitted exactly once and keeps its orientation. This is `order="compact"`, the d
 
 `order="meto"` emits instead exactly the stream of EdgeRunner's own tokenizer `meto`, on whose
 streams the released EdgeRunner weights were trained (`_edgerunner_meto`). The mesh is taken as given
-(vertices quantized one by one, none merged, no face dropped, as meto does), faces are walked in
-meto's order with its gate, split and tie rules, and a face whose winding disagrees with the face it
-is entered from is flipped. The ids are the same (they are meto's model-level ids), and so is the
+(vertices quantized one by one with meto's float32 rule, none merged, no face dropped, as meto does),
+faces are walked in meto's order with its gate, split and tie rules, and a face whose winding
+disagrees with the face it is entered from is flipped. The ids are the same (they are meto's model-level ids), and so is the
 decoder. Over the 37 reference meshes meto's streams are 1.4 % longer than compact's (up to 6 %:
 more sub-meshes); they are shorter on 4 of them, by up to 22 % where windings disagree (meto flips
 those faces, compact keeps them and ends its strips there).
@@ -57,7 +57,7 @@ import numpy as np
 
 from pixarmesh.geometry.mesh import quantize_mesh, validate_mesh
 from pixarmesh.geometry.quantize import dequantize, quantize
-from pixarmesh.tokenizers._edgerunner_meto import meto_tokens
+from pixarmesh.tokenizers._edgerunner_meto import meto_quantize, meto_tokens
 from pixarmesh.tokenizers._edgerunner_traversal import decode_faces, half_edge_neighbors, traverse
 from pixarmesh.tokenizers.base import MeshTokenizer
 from pixarmesh.tokenizers.grammar import GrammarBuilder
@@ -100,8 +100,8 @@ class EdgeRunnerTokenizer(MeshTokenizer):
         """(tokens (T,) int64, number of sub-meshes) of a mesh; see the module docstring."""
         if self.order == "meto":
             v, f = validate_mesh(vertices, faces)
-            tokens = meto_tokens(quantize(v, self.resolution), f, self.coord_offset, self.l_id, self.r_id,
-                                 self.bom_id)[0]
+            tokens = meto_tokens(meto_quantize(v, self.resolution), f, self.coord_offset, self.l_id,
+                                 self.r_id, self.bom_id)[0]
             return tokens, int(np.count_nonzero(tokens == self.bom_id))
         grid, tris = quantize_mesh(vertices, faces, self.resolution)  # (V, 3), (F, 3) int64
         if len(tris) == 0:

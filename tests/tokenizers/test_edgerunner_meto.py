@@ -32,7 +32,8 @@ def _fixture() -> dict[str, dict[str, np.ndarray]]:
     with np.load(REPO / "tests" / "fixtures" / "edgerunner_meto.npz") as z:
         for key in z.files:
             name, field = key.rsplit("/", 1)
-            out.setdefault(name, {})[field] = z[key].astype(np.int64)
+            kind = np.float64 if field == "input_vertices" else np.int64
+            out.setdefault(name, {})[field] = z[key].astype(kind)
     return out
 
 
@@ -54,6 +55,19 @@ def test_every_token_of_the_reference_stream_is_reproduced(name):
     mismatch = np.flatnonzero(tokens[:len(ref)] != ref[:len(tokens)])
     assert len(tokens) == len(ref) and mismatch.size == 0, (
         f"{name}: {len(tokens)} tokens against {len(ref)}, first difference at {mismatch[:1]}")
+
+
+def test_float_input_is_quantized_as_meto_does():
+    """On these meshes float32 rounding moves some normalized coordinates across a bin edge, so a
+    float64 floor gives other bins; the encoder uses meto's rule and gets the reference's stream."""
+    from pixarmesh.geometry.quantize import quantize
+
+    names = [k for k in CLEAN if "input_vertices" in MESHES[k]]
+    assert len(names) == 6
+    for name in names:
+        m = MESHES[name]
+        assert not np.array_equal(quantize(m["input_vertices"], 512), m["vertices"])
+        assert np.array_equal(TOK.encode(m["input_vertices"], m["faces"]), m["tokens"]), name
 
 
 @pytest.mark.parametrize("name", CLEAN + RAW)
