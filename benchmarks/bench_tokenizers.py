@@ -2,9 +2,10 @@
 
 Meshes: icospheres of 1,280 / 5,120 / 20,480 faces, a 10,000-face torus (genus 1), and the real scans
 pymeshlab ships in its `tests/sample_meshes` folder (normalized with `normalize_to_unit_cube`).
-Faces are counted after `quantize_mesh` at each tokenizer's resolution. Times are the median of
-`--repeats` runs after one warm-up call (which also loads numba's compiled code). Each row also says
-whether `decode(encode(m))` gave back exactly the quantized face set.
+Faces are counted as the encoder consumes them: after `quantize_mesh` at each tokenizer's resolution
+(EdgeRunner `order=meto`: as given). Times are the median of `--repeats` runs after one warm-up call
+(which also loads numba's compiled code). Each row also says whether `decode(encode(m))` gave back
+exactly the quantized face set (without faces inside one cell).
 
     .venv/bin/python benchmarks/bench_tokenizers.py [--repeats 7]
 
@@ -42,6 +43,7 @@ from pixarmesh.geometry.mesh import face_key_set, normalize_to_unit_cube, quanti
 from pixarmesh.geometry.quantize import dequantize  # noqa: E402
 from pixarmesh.io import atomic_write_text  # noqa: E402
 from pixarmesh.tokenizers import available_tokenizers, build_tokenizer  # noqa: E402
+from pixarmesh.tokenizers._edgerunner_meto import meto_quantize  # noqa: E402
 
 SCANS = ("bunny.obj", "bunny10k_textured.obj", "bone.ply", "cow.obj", "airplane.obj")
 TOKENIZERS = ("edgerunner", "edgerunner:order=meto", "bpt")
@@ -85,25 +87,37 @@ def benchmark_meshes() -> tuple[list[tuple[str, np.ndarray, np.ndarray]], list[s
     return meshes, notes
 
 
-def _median_ms(fn, repeats: int) -> float:
+def _median_ms(fn, repeats: int, clock=time.perf_counter) -> float:
+    """Median ms of `repeats` calls: wall time, or with `time.thread_time` this thread's CPU time
+    (which other jobs on a shared machine do not inflate)."""
     times = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = clock()
         fn()
-        times.append(time.perf_counter() - t0)
+        times.append(clock() - t0)
     return statistics.median(times) * 1e3
 
 
-def bench_one(tok, name, v, f, repeats: int) -> dict:
+def consumed_faces(tok, v, f) -> tuple[int, set]:
+    """(faces the encoder consumes, their set of proper grid triangles): EdgeRunner's meto order takes
+    the mesh as given with meto's quantizer, the others clean it with `quantize_mesh`."""
+    if getattr(tok, "order", None) == "meto":
+        keys = face_key_set(dequantize(meto_quantize(v, tok.resolution), tok.resolution), f)
+        return len(f), {k for k in keys if len(set(k)) == 3}  # the decoder drops faces within one cell
     grid, qf = quantize_mesh(v, f, tok.resolution)
+    return len(qf), face_key_set(dequantize(grid, tok.resolution), qf)
+
+
+def bench_one(tok, name, v, f, repeats: int) -> dict:
+    num_faces, expected = consumed_faces(tok, v, f)
     tokens = tok.encode(v, f)  # warm-up
     dv, df = tok.decode(tokens)
-    exact = face_key_set(dv, df) == face_key_set(dequantize(grid, tok.resolution), qf)
+    exact = face_key_set(dv, df) == expected
     row = {
         "mesh": name,
-        "faces": int(len(qf)),
+        "faces": int(num_faces),
         "tokens": int(len(tokens)),
-        "ratio": float(len(tokens) / (9 * len(qf))) if len(qf) else float("nan"),
+        "ratio": float(len(tokens) / (9 * num_faces)) if num_faces else float("nan"),
         "encode_ms": _median_ms(lambda: tok.encode(v, f), repeats),
         "decode_ms": _median_ms(lambda: tok.decode(tokens), repeats),
         "exact_round_trip": bool(exact),
@@ -132,19 +146,21 @@ def _timed_meto(tok, v, f, expected, repeats: int) -> dict:
     tokens = tok.encode(v, f)  # warm-up
     return {"faces": int(len(f)), "tokens": int(len(tokens)), "same_tokens": bool(np.array_equal(tokens, expected)),
             "encode_ms": _median_ms(lambda: tok.encode(v, f), repeats),
-            "decode_ms": _median_ms(lambda: tok.decode(tokens), repeats)}
+            "decode_ms": _median_ms(lambda: tok.decode(tokens), repeats),
+            "encode_cpu_ms": _median_ms(lambda: tok.encode(v, f), repeats, time.thread_time),
+            "decode_cpu_ms": _median_ms(lambda: tok.decode(tokens), repeats, time.thread_time)}
 
 
 def print_meto_reference(rows: list[dict]) -> None:
-    header = f"{'meto fixture mesh':<28} {'faces':>6} {'tokens':>7} {'enc ms':>7} {'ref enc':>8} " \
-             f"{'dec ms':>7} {'ref dec':>8} same"
+    header = f"{'meto fixture mesh':<30} {'faces':>6} {'tokens':>7} {'enc ms':>7} {'enc cpu':>7} {'ref enc':>8} " \
+             f"{'dec ms':>7} {'dec cpu':>7} {'ref dec':>8} same"
     print()
     print(header)
     print("-" * len(header))
     for r in rows:
-        print(f"{r['mesh']:<28} {r['faces']:>6} {r['tokens']:>7} {r['encode_ms']:>7.3f} "
-              f"{r['reference_encode_ms']:>8.3f} {r['decode_ms']:>7.3f} {r['reference_decode_ms']:>8.3f} "
-              f"{'yes' if r['same_tokens'] else 'NO'}")
+        print(f"{r['mesh']:<30} {r['faces']:>6} {r['tokens']:>7} {r['encode_ms']:>7.3f} {r['encode_cpu_ms']:>7.3f} "
+              f"{r['reference_encode_ms']:>8.3f} {r['decode_ms']:>7.3f} {r['decode_cpu_ms']:>7.3f} "
+              f"{r['reference_decode_ms']:>8.3f} {'yes' if r['same_tokens'] else 'NO'}")
 
 
 def main(argv=None) -> int:

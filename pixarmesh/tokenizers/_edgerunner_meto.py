@@ -52,25 +52,60 @@ def meto_quantize(vertices: np.ndarray, n: int) -> np.ndarray:
 
 def _twins(tri: np.ndarray) -> np.ndarray:
     """(3F,) twin half-edge id (3 * face + slot) of each half-edge, -1 for a border."""
-    s = tri[:, [1, 2, 0]].reshape(-1)  # (3F,) start of half-edge 3f + j
-    e = tri[:, [2, 0, 1]].reshape(-1)  # (3F,) end
-    n = np.int64(tri.max()) + 1
-    key = np.minimum(s, e) * n + np.maximum(s, e)  # unordered vertex pair
-    order = np.argsort(key, kind="stable")  # equal pairs keep face-then-slot order
-    k = key[order]
-    first = np.r_[True, k[1:] != k[:-1]]  # the first half-edge on each pair
-    pair = first[:-1] & ~first[1:]  # it is followed by a second one on the same pair
-    a, b = order[:-1][pair], order[1:][pair]
-    twin = np.full(len(key), -1, np.int64)
-    twin[a], twin[b] = b, a
+    key = _edge_keys(tri)
+    return _pair_first_two(key, np.argsort(key, kind="stable"))  # equal pairs keep face-then-slot order
+
+
+@njit(cache=True)
+def _edge_keys(tri):
+    """(3F,) unordered vertex pair (start, end) of half-edge 3f + j as one int64."""
+    n = tri.max() + 1
+    key = np.empty(3 * tri.shape[0], np.int64)
+    for f in range(tri.shape[0]):
+        for j in range(3):
+            s, e = tri[f, (j + 1) % 3], tri[f, (j + 2) % 3]
+            key[3 * f + j] = min(s, e) * n + max(s, e)
+    return key
+
+
+@njit(cache=True)
+def _pair_first_two(key, order):
+    """Twins: in each run of equal keys of `order`, its first two half-edges; the rest stay -1."""
+    twin = np.full(key.shape[0], -1, np.int64)
+    for i in range(1, order.shape[0]):
+        a, b = order[i - 1], order[i]
+        if key[a] == key[b] and (i == 1 or key[order[i - 2]] != key[a]):
+            twin[a], twin[b] = b, a
     return twin
 
 
-def _tip_distance(tri: np.ndarray, grid: np.ndarray, twin: np.ndarray) -> np.ndarray:
-    """(3F,) float32 |tip - twin's tip| as meto computes it (int difference, float32 norm); 0 at borders."""
-    tip = tri.reshape(-1)
-    d = (grid[tip[np.maximum(twin, 0)]] - grid[tip]).astype(np.float32)  # (3F, 3)
-    return np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])
+@njit(cache=True)
+def _tip_distance(tri, grid, twin):
+    """(3F,) float32 |tip - twin's tip| as meto computes it: int differences, then the float32 norm
+    sqrt(x*x + y*y + z*z); 0 at borders."""
+    dist = np.zeros(twin.shape[0], np.float32)
+    for h in range(twin.shape[0]):
+        t = twin[h]
+        if t < 0:
+            continue
+        a, b = tri[h // 3, h % 3], tri[t // 3, t % 3]
+        acc = np.float32(0)
+        for k in range(3):
+            d = np.float32(grid[b, k] - grid[a, k])
+            acc = np.float32(acc + np.float32(d * d))
+        dist[h] = np.float32(np.sqrt(acc))
+    return dist
+
+
+@njit(cache=True)
+def _face_sums(tri, grid):
+    """(F, 3) int64 sum of each face's three quantized vertices, per axis."""
+    sums = np.zeros((tri.shape[0], 3), np.int64)
+    for f in range(tri.shape[0]):
+        for c in range(3):
+            for k in range(3):
+                sums[f, k] += grid[tri[f, c], k]
+    return sums
 
 
 @njit(cache=True)
@@ -139,7 +174,7 @@ def _components(twin, order):
 
 def _face_order(tri: np.ndarray, grid: np.ndarray, twin: np.ndarray) -> np.ndarray:
     """(F,) faces in meto's order: `std::sort` by centre (y, z, x), then by (component, centre)."""
-    sums = grid[tri].sum(axis=1).astype(np.float32)  # (F, 3) x, y, z
+    sums = _face_sums(tri, grid).astype(np.float32)  # (F, 3) x, y, z
     centre = (sums.astype(np.float64) / 3.0).astype(np.float32)  # float(sum) / 3.0 stored as float
     by_centre = np.lexsort((centre[:, 0], centre[:, 2], centre[:, 1]))  # y, then z, then x
     c = centre[by_centre]
