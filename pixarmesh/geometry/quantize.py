@@ -2,13 +2,17 @@
 
 `q = clip(floor((x + 1) / 2 * N), 0, N - 1)`; dequantization returns the bin centre
 `(q + 0.5) / N * 2 - 1`, so `quantize(dequantize(q)) == q` for every bin.
+
+`quantize_nearest` is BPT's `discretize`: the nearest bin centre, `clip(round((x + 1) / 2 * N - 0.5))`
+with numpy's round half to even. It differs from `quantize` only on bin edges with an odd upper bin
+(`(x + 1) / 2 * N` an odd integer k gives k - 1, not k); both invert `dequantize`.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["quantize", "dequantize", "bin_size"]
+__all__ = ["quantize", "quantize_nearest", "dequantize", "bin_size"]
 
 
 def quantize(x: np.ndarray, n: int) -> np.ndarray:
@@ -18,6 +22,16 @@ def quantize(x: np.ndarray, n: int) -> np.ndarray:
         bad = int((~np.isfinite(x)).sum())
         raise ValueError(f"cannot quantize: {bad} coordinate(s) are NaN or infinite")
     return np.clip(np.floor((x + 1.0) * 0.5 * n), 0, n - 1).astype(np.int64)
+
+
+def quantize_nearest(x: np.ndarray, n: int) -> np.ndarray:
+    """Bin index in [0, n) of the nearest bin centre of each coordinate, ties to even; raises on NaN or inf."""
+    x = np.asarray(x, dtype=np.float64)
+    if not np.isfinite(x).all():
+        bad = int((~np.isfinite(x)).sum())
+        raise ValueError(f"cannot quantize: {bad} coordinate(s) are NaN or infinite")
+    # the reference's operation order: (x - lo) / (hi - lo) * n - 0.5, then np.round (half to even)
+    return np.clip(np.round((x + 1.0) / 2.0 * n - 0.5), 0, n - 1).astype(np.int64)
 
 
 def dequantize(q: np.ndarray, n: int) -> np.ndarray:
