@@ -11,7 +11,7 @@ Vocabulary (derived from N and B; the numbers are the default 128 / 8 / 16):
     EOS, SEP, BOS, PAD       the next four ids                 5120, 5121, 5122, 5123 (vocab 5124)
 At 512 / 16 / 32 the content ids number 16^3 + 32^3 + 16^3 = 40,960, the paper's vocabulary.
 
-Patches. Faces are grouped into fans: the next centre is always the vertex with the most unvisited
+Default patches. Faces are grouped into fans: the next centre is always the vertex with the most unvisited
 faces (ties: smallest (y, z, x)); its unvisited faces (c, a, b), rotated to start at c, form link
 edges a -> b, and the fan walks one maximal chain of them from the start of an open chain (or
 anywhere on a closed one). A patch is emitted as its centre, then its rim, and decodes to the faces
@@ -25,10 +25,17 @@ Default stream. Each patch opens with the patch-start id of its centre's block, 
 offset; every following vertex is its offset, preceded by its block id only when that block differs
 from the previous vertex's block inside the patch.
 
-`reference_compat=True` (the released BPT weights' stream) differs in exactly two places:
-1. the first patch opens with the plain block id of its centre (later patches use patch-start ids);
-2. the second vertex of every patch (the first rim vertex) always emits its block id, even when it
-   equals the centre's block.
+`reference_compat=True` emits exactly the stream of BPT's own serializer, on which the released BPT
+weights were trained (Tencent-Hunyuan/bpt `patchified_mesh` + `get_block_representation`; checked
+token for token against the reference's recorded streams, tests/fixtures/bpt_reference.npz):
+- the mesh is first prepared as the reference prepares it (`bpt_reference.reference_prepare`:
+  nearest-bin quantization with ties to even, its vertex sort and face order, duplicate faces kept);
+- patches follow the reference's order (`_bpt_patches.reference_patches`): the next centre comes
+  from the lowest-index unvisited face, and only the first face of each rim has its winding enforced;
+- the first patch opens with the plain block id of its centre (later patches use patch-start ids);
+- the vertex after every later patch centre re-emits its plain block id, even when it equals the
+  centre's block (the reference's block state then holds the patch-start id); after the first centre
+  it does not.
 Both streams decode with the same parser, and each mode has its own grammar.
 
 Pose: each of the 8 corners as an uncompressed (block, offset) pair, 16 tokens.
@@ -36,7 +43,8 @@ Pose: each of the 8 corners as an uncompressed (block, offset) pair, 16 tokens.
 Decoding reads any integer sequence without raising: a patch-start id opens a patch, a plain block
 changes the current block (and opens the first patch when none is open), an offset emits a vertex
 once a block is known, other ids are ignored, EOS ends the mesh. Faces with a repeated vertex are
-dropped (duplicates, which the encoder never writes, are kept), and so are vertices no face uses;
+dropped (duplicates are kept: the compat encoder writes those the reference keeps), and so are
+vertices no face uses;
 an empty mesh encodes to no tokens.
 """
 
@@ -46,8 +54,9 @@ import numpy as np
 
 from pixarmesh.geometry.mesh import quantize_mesh
 from pixarmesh.geometry.quantize import dequantize, quantize
-from pixarmesh.tokenizers._bpt_patches import fan_patches, parse_tokens
+from pixarmesh.tokenizers._bpt_patches import fan_patches, parse_tokens, reference_patches
 from pixarmesh.tokenizers.base import MeshTokenizer
+from pixarmesh.tokenizers.bpt_reference import reference_prepare
 from pixarmesh.tokenizers.grammar import GrammarBuilder
 
 __all__ = ["BPTTokenizer"]
@@ -99,13 +108,26 @@ class BPTTokenizer(MeshTokenizer):
 
     # --- mesh ---------------------------------------------------------------------------------------
     def encode(self, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-        qv, qf = quantize_mesh(vertices, faces, self.resolution)  # (V, 3), (F, 3) int64
+        qv, qf = self.consumed_mesh(vertices, faces)  # (V, 3), (F, 3) int64
         if qf.shape[0] == 0:
             return np.zeros(0, np.int64)
-        rank = np.empty(len(qv), np.int64)
-        rank[np.lexsort((qv[:, 0], qv[:, 2], qv[:, 1]))] = np.arange(len(qv))  # (y, z, x) order
-        seq, starts = fan_patches(qf, len(qv), rank)  # (L,) vertex ids, (P,) patch starts
+        if self.reference_compat:
+            seq, starts = reference_patches(qf, len(qv))
+        else:
+            rank = np.empty(len(qv), np.int64)
+            rank[np.lexsort((qv[:, 0], qv[:, 2], qv[:, 1]))] = np.arange(len(qv))  # (y, z, x) order
+            seq, starts = fan_patches(qf, len(qv), rank)  # (L,) vertex ids, (P,) patch starts
         return self._emit(qv[seq], starts)
+
+    def consumed_mesh(self, vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(grid vertices (V', 3) int64, faces (F', 3) int64): the mesh `encode` serializes.
+
+        Default: `quantize_mesh` (floor bins, no degenerate or duplicate faces). Compat: the reference's
+        `reference_prepare` (nearest bins, its vertex and face order, duplicate faces kept).
+        """
+        if self.reference_compat:
+            return reference_prepare(vertices, faces, self.resolution)
+        return quantize_mesh(vertices, faces, self.resolution)
 
     def _emit(self, points: np.ndarray, starts: np.ndarray) -> np.ndarray:
         """Tokens of the patch vertex stream `points` (L, 3) whose patches begin at `starts` (P,)."""
@@ -117,7 +139,9 @@ class BPTTokenizer(MeshTokenizer):
         with_block[1:] |= block[1:] != block[:-1]  # block change inside a patch
         if self.reference_compat:
             block_tok[0] = block[0]  # the first patch opens with a plain block
-            with_block[starts + 1] = True  # the first rim vertex re-emits its block
+            # after a patch-start the reference's block state is the shifted id, so the vertex after
+            # every later centre re-emits its plain block; after the first centre it does not
+            with_block[starts[1:] + 1] = True
         pos = np.cumsum(1 + with_block) - 1  # position of each vertex's offset token
         tokens = np.empty(pos[-1] + 1, np.int64)
         tokens[pos] = offset
@@ -171,7 +195,9 @@ class BPTTokenizer(MeshTokenizer):
     # --- grammar ------------------------------------------------------------------------------------
     def add_mesh_grammar(self, builder: GrammarBuilder, done: int) -> int:
         """States count the vertices of the current patch up to 3: `vtx_k` after an offset (k
-        vertices), `blk_k` after a block id (an offset must follow). A new patch or EOS needs 3."""
+        vertices), `blk_k` after a block id (an offset must follow). A new patch or EOS needs 3.
+        Compat: the first patch opens with a plain block (`first_blk_0`, `first_vtx_1`, where an
+        offset may follow); in later patches the first rim vertex always carries its block."""
         blocks = np.arange(self.n_block_ids)
         offsets = np.arange(self.offset_base, self.patch_base)
         starts = np.arange(self.patch_base, self.eos_id)
@@ -186,7 +212,14 @@ class BPTTokenizer(MeshTokenizer):
             builder.allow(vtx[k], blocks, blk[k])
         builder.allow(vtx[3], starts, blk[0])
         builder.allow(vtx[3], [self.eos_id], done)
-        builder.allow(entry, blocks if self.reference_compat else starts, blk[0])
+        if self.reference_compat:
+            first_blk, first_vtx = builder.state("bpt_first_blk_0"), builder.state("bpt_first_vtx_1")
+            builder.allow(entry, blocks, first_blk)
+            builder.allow(first_blk, offsets, first_vtx)
+            builder.allow(first_vtx, offsets, vtx[2])
+            builder.allow(first_vtx, blocks, blk[1])
+        else:
+            builder.allow(entry, starts, blk[0])
         builder.allow(entry, [self.eos_id], done)  # an empty mesh
         return entry
 

@@ -106,18 +106,48 @@ def test_hand_worked_default_stream():
 
 
 def test_hand_worked_reference_compat_stream():
+    # The reference first sorts the cells by (block of 32, y, x, z): r3 r4 r2 c r5 r1 r0 t0 t2 t1 get
+    # indices 0..9, each face starts at its smallest index and faces are sorted by their sorted
+    # indices, so face 0 is (r3, r4, c). Its vertex with the most faces is c: the first patch. c's
+    # candidate pairs, sorted: (r3,r4) (r3,r2) (r4,r5) (r2,r1) (r5,r0) (r1,r0); every vertex is in
+    # two, so the rim starts at the first pair's r3 and walks r4 r5 r0 r1 r2 r3; (c, r3, r4) is an
+    # input face, so it is not reversed. The triangle (t0, t1, t2) is face 6: centre t0 (first of
+    # equal degrees), rim t2 -> t1 from the smaller index, reversed because (t0, t2, t1) is not a
+    # rotation of the input face.
     v, f = hexagon_and_triangle()
-    expected = [73, 1604,  # the first patch opens with a plain block
-                73, 1088,  # the first rim vertex re-emits its (unchanged) block
-                2112, 2628, 2120, 1096, 9, 4164, 73, 1088,
-                5046, 1604,  # later patches open with a patch-start id
-                438, 2628, 1608]  # again the first rim vertex re-emits its block
+    expected = [73, 1604,  # the first patch opens with a plain block; c
+                9, 4164,  # r3 (block 9): after the first centre no forced block, this one is a change
+                73, 1088, 2112, 2628, 2120, 1096,  # r4 r5 r0 r1 r2 in block 73
+                9, 4164,  # r3 again closes the fan
+                5046, 1604,  # later patches open with a patch-start id; t0
+                438, 2628,  # t1: the vertex after a patch-start centre re-emits its plain block
+                1608]  # t2
     t = build_tokenizer("bpt", reference_compat=True)
     assert t.encode(v, f).tolist() == expected
     dv, df = t.decode(np.array(expected))
     assert face_key_set(dv, df, oriented=True) == face_key_set(v, f, oriented=True)
     assert t.grammar().accepts(build_object_sequence(t, v[:8], np.array(expected))[0])
     assert not build_tokenizer("bpt").grammar().accepts(build_object_sequence(t, v[:8], np.array(expected))[0])
+
+
+def test_reference_compat_first_rim_vertex_rules():
+    # Two triangles in one block, far apart: the first rim vertex of the first patch is a bare offset,
+    # the one of the second patch re-emits the block. The grammar holds exactly that rule.
+    v = grid([[20, 20, 20], [24, 20, 20], [20, 20, 24], [40, 40, 40], [44, 40, 40], [40, 40, 44]])
+    t = build_tokenizer("bpt", reference_compat=True)
+    tokens = t.encode(v, np.array([[0, 1, 2], [3, 4, 5]]))
+    b1 = 2 * 64 + 2 * 8 + 2  # block (2, 2, 2) of the second triangle
+    # each rim starts at its smaller index (the z-larger vertex) and is reversed to keep the winding
+    assert tokens.tolist() == [73, 1604, 2628, 1608,  # first patch: c, then r0 (24, 20, 20) without its block
+                               4608 + b1, 512 + 8 * 256 + 8 * 16 + 8, b1, 512 + 12 * 256 + 8 * 16 + 8,
+                               512 + 8 * 256 + 8 * 16 + 12]
+    g = t.grammar()
+    corners = v[:1].repeat(8, 0)
+    assert g.accepts(build_object_sequence(t, corners, tokens)[0])
+    dropped = np.r_[tokens[:6], tokens[7:]]  # the second patch's first rim vertex without its block
+    assert not g.accepts(build_object_sequence(t, corners, dropped)[0])
+    with_block = np.r_[tokens[:2], 73, tokens[2:]]  # an explicit (unchanged) block is allowed too
+    assert g.accepts(build_object_sequence(t, corners, with_block)[0])
 
 
 def cone(n: int, apex, radius: float, height: float, up: bool = True):
@@ -230,11 +260,11 @@ def meshes(draw):
 
 def _check_round_trip(tok, v, f):
     tokens = tok.encode(v, f)
-    qv, qf = quantize_mesh(v, f, tok.resolution)
+    qv, qf = tok.consumed_mesh(v, f)  # default: quantize_mesh; compat: the reference's preparation
     dv, df = tok.decode(tokens)
     want = dequantize(qv, tok.resolution)
     assert face_key_set(dv, df) == face_key_set(want, qf)
-    assert len(df) == len(qf)  # every face exactly once
+    assert len(df) == len(qf)  # every face exactly once (compat: duplicate faces too)
     assert len(dv) == len(qv)  # no stray vertices
     return tokens, face_key_set(dv, df, oriented=True) == face_key_set(want, qf, oriented=True)
 
@@ -246,9 +276,10 @@ def test_round_trip_exact_face_sets(compat, mesh):
     tok = build_tokenizer("bpt", reference_compat=compat)
     v, f, consistent = mesh
     tokens, same_orientation = _check_round_trip(tok, v, f)
-    # every face is emitted as a rotation of its input, so orientation survives on any input; the
-    # issue asks for it on consistently oriented manifold meshes
-    assert same_orientation
+    # default: every face is emitted as a rotation of its input, so orientation survives on any
+    # input. Compat, like the reference, enforces only the first face of each rim (a chain through
+    # non-manifold or inconsistently wound faces may flip the others): see the icosphere test
+    assert same_orientation or compat
     seq, _ = build_object_sequence(tok, np.clip(v[:1].repeat(8, 0), -1, 1), tokens)
     assert tok.grammar().accepts(seq)
 
@@ -359,8 +390,8 @@ def test_fuzzed_streams_decode(tok):
 def _reference_valid(tok, mesh_tokens) -> bool:
     """The mesh stream rules, written out directly: patches of >= 3 vertices, a block is followed by
     an offset, default patches open with a patch-start; compat opens the first patch with a plain
-    block and gives every first rim vertex a block."""
-    n_in, after_block, first = 0, False, True
+    block and gives the first rim vertex of every later patch a block."""
+    n_in, after_block, first, patch = 0, False, True, 0
     for t in mesh_tokens:
         is_block = 0 <= t < tok.n_block_ids
         is_offset = tok.offset_base <= t < tok.patch_base
@@ -377,11 +408,11 @@ def _reference_valid(tok, mesh_tokens) -> bool:
         if is_start:
             if n_in < 3:
                 return False
-            n_in, after_block = 0, True
+            n_in, after_block, patch = 0, True, patch + 1
         elif is_block:
             after_block = True
         else:
-            if tok.reference_compat and n_in == 1 and not after_block:
+            if tok.reference_compat and patch > 0 and n_in == 1 and not after_block:
                 return False
             n_in, after_block = n_in + 1, False
     return first or (n_in >= 3 and not after_block)
