@@ -26,6 +26,9 @@ class DataConfig:
     object_points: int = param(8192, "points sampled per object (8192 EdgeRunner, 4096 BPT)")
     scene_points: int = param(16384, "points sampled from the whole observed scene")
     point_normals: bool = param(False, "attach estimated normals to object and scene points (BPT encoder)")
+    normal_estimator: Literal["depth", "knn"] = param("depth", "point_normals: 'depth' differentiates the depth map "
+                                                      "(faces the camera); 'knn' is the official code's Open3D "
+                                                      "KNN-30 estimate on the sampled points (unoriented)")
     min_object_points: int = param(64, "objects with fewer valid masked depth pixels are skipped and counted")
     depth: Literal["gt", "pred"] = param("gt", "depth input: ground truth or predicted (Depth Pro format)")
     masks: Literal["gt", "pred"] = param("gt", "instance masks: ground truth or predicted (Grounded-SAM format)")

@@ -1,5 +1,5 @@
 # BPT variant at the paper's scale: 257 latents of width 768 (1 cross + 8 self-attention layers),
-# decoder 24 x 1024 x 16 heads with cross-attention to the latents; 4096 object points with normals.
+# decoder 24 x 1024 x 16 heads with cross-attention to the latents; 4096 object points with Open3D KNN normals.
 tokenizer:
   name: bpt
   resolution: 128
@@ -18,3 +18,4 @@ model:
 data:
   object_points: 4096
   point_normals: true
+  normal_estimator: knn  # the official code's Open3D KNN-30 normals on the sampled points (unoriented)

@@ -5,7 +5,8 @@ gravity-aligned scene frame (Y up; `augment.SceneTransform`):
 
 - `object_points` (N, 3): the object's 3 x 3-eroded mask ∩ valid depth, back-projected, N = data.object_points,
   with `object_uv` (N, 2) for `grid_sample(align_corners=False)` on the padded image and, with
-  data.point_normals, `object_normals` (N, 3) estimated from the depth map (and `scene_normals` (M, 3));
+  data.point_normals, `object_normals` (N, 3) (and `scene_normals` (M, 3)) estimated from the depth map, or
+  with data.normal_estimator "knn" by Open3D KNN-30 on the sampled points themselves (the official code);
 - `scene_points` (M, 3) / `scene_uv` (M, 2): all valid depth pixels of the image, M = data.scene_points;
 - `corners` (8, 3): the canonical mesh's AABB corners mapped canonical -> local (record centre / scale)
   -> world (transforms[i]) -> gravity (wrd2cam_rect) -> normalized;
@@ -38,7 +39,7 @@ import numpy as np
 
 from pixarmesh.data.augment import SceneTransform, jitter_depth, transform_from_extent
 from pixarmesh.data.front3d import DataError, ImageRecord, PackedReader, read_ply
-from pixarmesh.data.sampling import depth_normals, draw, erode3x3, normal_scales, smooth_depth
+from pixarmesh.data.sampling import depth_normals, draw, erode3x3, knn_normals, normal_scales, smooth_depth
 from pixarmesh.data.schema import is_object_class
 from pixarmesh.geometry.boxes import aabb_corners, rotation_y, transform_points
 from pixarmesh.geometry.camera import gravity_from_camera, pixel_rays, uv_for_grid_sample
@@ -105,7 +106,7 @@ class _ImageState:
     transform: SceneTransform
     planes: np.ndarray  # (3, H, W) float32 every pixel's point in the yawed gravity frame, metres (NaN: invalid)
     valid: np.ndarray  # (H, W) bool valid depth
-    normals: np.ndarray | None  # (H, W, 3) float32 unit normals in the normalized frame
+    normals: np.ndarray | None  # (H, W, 3) float32 unit normals in the normalized frame (depth estimator)
     scene_points: np.ndarray  # (M, 3) float32
     scene_uv: np.ndarray  # (M, 2) float32
     pred_masks: dict[int, np.ndarray] | None  # key -> mask (H, W) bool (matched / inference masks); None: GT masks
@@ -342,7 +343,7 @@ class ObjectDataset:
         hi = np.array([np.fmax.reduce(planes[i], axis=None) for i in range(3)])
         st = transform_from_extent(lo, hi, bound, yaw, shift)
         normals = None
-        if self.data.point_normals:
+        if self.data.point_normals and self.data.normal_estimator == "depth":
             size, span = normal_scales(w)
             p_cv = (rays * smooth_depth(observed, size)).transpose(1, 2, 0)  # (H, W, 3) camera frame
             normals = (depth_normals(p_cv, span).reshape(-1, 3) @ a.T).astype(np.float32).reshape(h, w, 3)
@@ -357,6 +358,8 @@ class ObjectDataset:
         state.scene_points = state.points_at(pick)
         if normals is not None:
             state.scene_normals = normals.reshape(-1, 3)[pick]
+        elif self.data.point_normals:  # "knn": from the sampled scene points themselves, as the official code
+            state.scene_normals = knn_normals(state.scene_points)
         self._images[key] = state
         while len(self._images) > self._cache_images:
             self._images.popitem(last=False)
@@ -431,8 +434,9 @@ class ObjectDataset:
             sample.update(self._targets(state, k))
         else:
             sample.update(self._no_targets(rec, k))
-        if state.normals is not None:  # the scene points carry theirs too: one encoder reads both
-            sample["object_normals"] = state.normals.reshape(-1, 3)[pick]
+        if self.data.point_normals:  # the scene points carry theirs too: one encoder reads both
+            obj = sample["object_points"]
+            sample["object_normals"] = state.normals.reshape(-1, 3)[pick] if state.normals is not None else knn_normals(obj)
             sample["scene_normals"] = state.scene_normals
         return sample
 

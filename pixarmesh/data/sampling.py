@@ -1,10 +1,18 @@
-"""Point sampling from depth maps: eroded masks, fixed-size index draws, normals from a depth map."""
+"""Point sampling from depth maps: eroded masks, fixed-size index draws, and normals two ways.
+
+Normals (`data.normal_estimator`): `depth_normals` differentiates the (smoothed) depth map and faces
+every normal to the camera; `knn_normals` is the official PixARMesh code's estimate (OFF:
+src/data/utils.py `estimate_point_cloud_normals`): Open3D `estimate_normals` with KNN-30 on the sampled
+points themselves, left unoriented.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["erode3x3", "draw", "depth_normals", "smooth_depth", "normal_scales"]
+__all__ = ["erode3x3", "draw", "depth_normals", "knn_normals", "smooth_depth", "normal_scales", "KNN_NORMALS"]
+
+KNN_NORMALS = 30  # the official code's `KDTreeSearchParamKNN(knn=30)`
 
 
 def erode3x3(mask: np.ndarray) -> np.ndarray:
@@ -88,3 +96,23 @@ def depth_normals(points_cv: np.ndarray, span: int = 1) -> np.ndarray:
     flip = np.einsum("hwc,hwc->hw", n, view) < 0
     n[flip] *= -1
     return n
+
+
+def knn_normals(points: np.ndarray, k: int = KNN_NORMALS) -> np.ndarray:
+    """(N, 3) float32 unit normals of a point cloud (N, 3) by Open3D `estimate_normals` (KNN-k).
+
+    Each normal is that of the least-squares plane through the point's k nearest points (itself
+    included); the sign is whatever Open3D returns, as in the official code (no orientation step).
+    """
+    import open3d as o3d
+
+    p = np.asarray(points, np.float64)
+    if p.ndim != 2 or p.shape[1] != 3 or len(p) == 0:
+        raise ValueError(f"points must have shape (N, 3) with N > 0, got {p.shape}")
+    if not np.isfinite(p).all():
+        raise ValueError(f"{int((~np.isfinite(p)).any(axis=1).sum())} point(s) have NaN or infinite coordinates")
+    if k < 3:
+        raise ValueError(f"a plane needs at least 3 neighbours, got k={k}")
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p))
+    cloud.estimate_normals(search_param=o3d.geometry.KDTreeSearchParamKNN(knn=int(k)))
+    return np.asarray(cloud.normals, np.float32)

@@ -12,6 +12,7 @@ from pixarmesh.data.augment import fit_scene_transform, jitter_depth
 from pixarmesh.data.collate import collate_objects
 from pixarmesh.data.dataset import ObjectDataset
 from pixarmesh.data.front3d import DataError, PackedReader
+from pixarmesh.data.sampling import knn_normals
 from pixarmesh.data.schema import DEPTH_STEP
 from pixarmesh.geometry.boxes import transform_points
 from pixarmesh.geometry.camera import padded_size
@@ -83,6 +84,21 @@ def test_augmented_points_lie_on_their_mesh_and_inside_their_box(processed_toy_w
         assert np.abs(s["scene_points"]).max() <= 1.0 + 1e-6  # the shift is clipped inside [-1, 1]
         yaws.add(round(s["normalization"]["yaw"], 6))
     assert len(yaws) > 1 and max(abs(y) for y in yaws) <= np.deg2rad(45)
+
+
+def test_knn_normals_come_from_the_sampled_points(processed_toy_world):
+    # data.normal_estimator "knn" (the official code): Open3D KNN-30 on the sampled object points and,
+    # separately, on the sampled scene points, not on the depth map (knn_normals itself is checked
+    # against planes, spheres and a plane fit in test_sampling.py)
+    cfg = _cfg(processed_toy_world, depth_jitter=0.0, point_normals=True, normal_estimator="knn")
+    ds = ObjectDataset(cfg, "train")
+    for i in range(2):
+        s = ds[i]
+        np.testing.assert_allclose(np.abs(np.einsum("ij,ij->i", s["object_normals"],
+                                                    knn_normals(s["object_points"]))), 1, atol=1e-5)
+        np.testing.assert_allclose(np.abs(np.einsum("ij,ij->i", s["scene_normals"],
+                                                    knn_normals(s["scene_points"]))), 1, atol=1e-5)
+    assert ds._image_state(ds.items[0][0]).normals is None  # no depth-map normals are computed
 
 
 def test_normalization_ignores_gt_boxes(processed_toy_world):
