@@ -2,11 +2,12 @@
 
 Meshes: icospheres of 1,280 / 5,120 / 20,480 faces, a 10,000-face torus (genus 1), and the real scans
 pymeshlab ships in its `tests/sample_meshes` folder (normalized with `normalize_to_unit_cube`).
-Faces are counted after `quantize_mesh` at each tokenizer's resolution. Times are the median of
+Faces are counted after `quantize_mesh` at each tokenizer's resolution (for `bpt-compat`, BPT with
+`reference_compat: true`, after the reference's own preparation, which keeps duplicate faces). Times are the median of
 `--repeats` runs after one warm-up call (which also loads numba's compiled code). Each row also says
 whether `decode(encode(m))` gave back exactly the quantized face set.
 
-    .venv/bin/python benchmarks/bench_tokenizers.py [--tokenizers edgerunner,bpt] [--repeats 7]
+    .venv/bin/python benchmarks/bench_tokenizers.py [--tokenizers edgerunner,bpt,bpt-compat] [--repeats 7]
 
 Prints a table and writes `benchmarks/results/bench_tokenizers.json`. A tokenizer that fails to
 build (e.g. its module does not import) gets one row saying so instead of being left out.
@@ -35,6 +36,7 @@ from pixarmesh.geometry.quantize import dequantize  # noqa: E402
 from pixarmesh.io import atomic_write_text  # noqa: E402
 from pixarmesh.tokenizers import available_tokenizers, build_tokenizer  # noqa: E402
 
+VARIANTS = {"bpt-compat": ("bpt", {"reference_compat": True})}  # name -> (tokenizer, options)
 SCANS = ("bunny.obj", "bunny10k_textured.obj", "bone.ply", "cow.obj", "airplane.obj")
 
 
@@ -78,7 +80,8 @@ def _median_ms(fn, repeats: int) -> float:
 
 
 def bench_one(tok, name, v, f, repeats: int) -> dict:
-    grid, qf = quantize_mesh(v, f, tok.resolution)
+    consumed = getattr(tok, "consumed_mesh", None)  # the mesh the encoder serializes, where it says
+    grid, qf = consumed(v, f) if consumed else quantize_mesh(v, f, tok.resolution)
     tokens = tok.encode(v, f)  # warm-up
     dv, df = tok.decode(tokens)
     exact = face_key_set(dv, df) == face_key_set(dequantize(grid, tok.resolution), qf)
@@ -99,8 +102,8 @@ def bench_one(tok, name, v, f, repeats: int) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--tokenizers", default=",".join(available_tokenizers()),
-                    help="comma-separated tokenizer names (default: all registered)")
+    ap.add_argument("--tokenizers", default=",".join(available_tokenizers() + list(VARIANTS)),
+                    help="comma-separated tokenizer names (default: all registered, and bpt-compat)")
     ap.add_argument("--repeats", type=int, default=7, help="timed runs per measurement (median)")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "bench_tokenizers.json"))
     args = ap.parse_args(argv)
@@ -109,7 +112,8 @@ def main(argv=None) -> int:
     rows = []
     for tname in [t.strip() for t in args.tokenizers.split(",") if t.strip()]:
         try:
-            tok = build_tokenizer(tname)
+            base, options = VARIANTS.get(tname, (tname, {}))
+            tok = build_tokenizer(base, **options)
         except Exception as exc:
             rows.append({"tokenizer": tname, "error": f"failed to build: {type(exc).__name__}: {exc}"})
             continue
