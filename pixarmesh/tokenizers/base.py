@@ -6,8 +6,9 @@ and describes its mesh grammar. Special ids (`pad_id`, `bos_id`, `eos_id`, `sep_
 tokenizer's vocabulary; `pixarmesh.tokenizers.sequence` assembles `<bos> pose <sep> mesh <eos>`.
 
 Contract shared by all tokenizers:
-- `encode` quantizes, merges vertices that share a cell, drops degenerate and duplicate faces, and
-  raises `ValueError` (saying what is wrong) on NaN/inf coordinates or face indices out of range;
+- `encode` quantizes, merges vertices that share a cell, drops degenerate and duplicate faces (BPT's
+  `reference_compat` keeps duplicates, as BPT's own serializer does), and raises `ValueError` (saying
+  what is wrong) on NaN/inf coordinates or face indices out of range;
 - `decode` never raises for any integer sequence: it returns the faces it could build, with valid
   vertex indices;
 - `grammar()` accepts every object sequence built from `encode` / `encode_pose` output.

@@ -12,9 +12,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import trimesh
 
 from pixarmesh.geometry.quantize import dequantize, quantize, quantize_nearest
 from pixarmesh.tokenizers import build_tokenizer
+from pixarmesh.tokenizers._bpt_patches import reference_patches
 from pixarmesh.tokenizers.bpt_reference import reference_normalize, reference_pipeline, reference_prepare
 
 FIXTURE = np.load(Path(__file__).parents[1] / "fixtures" / "bpt_reference.npz")
@@ -119,3 +121,59 @@ def test_prepare_hand_worked():
     assert qf.tolist() == [[0, 2, 1], [0, 1, 2], [0, 2, 1]]
     empty_v, empty_f = reference_prepare(np.zeros((3, 3)), np.array([[0, 1, 2]]), N)
     assert empty_v.shape == (0, 3) and empty_f.shape == (0, 3)
+
+
+def _rules_written_out(faces: list[tuple[int, int, int]], n_verts: int):
+    """BPT's patch rules (tokenizer-fixtures README, "Patch construction") step by step, in plain Python."""
+    orient = {}
+    for a, b, c in faces:  # every face writes its 6 vertex orders; later faces overwrite
+        orient.update({k: True for k in [(a, b, c), (b, c, a), (c, a, b)]})
+        orient.update({k: False for k in [(c, b, a), (b, a, c), (a, c, b)]})
+    deg = Counter(x for f in faces for x in f)
+    visited = [False] * len(faces)
+    seq, starts = [], []
+    while not all(visited):
+        face = faces[visited.index(False)]
+        c = max(face, key=lambda x: (deg[x], -face.index(x)))  # the first of the highest degrees
+        cand = sorted([*sorted(x for x in faces[g] if x != c), g]
+                      for g in range(len(faces)) if not visited[g] and c in faces[g])
+        once = [x for x, k in Counter(x for u, v, _ in cand for x in (u, v)).items() if k == 1]
+        rim, used = [min(once) if once else cand[0][0]], []
+        while len(rim) <= len(cand):
+            step = next(((u, v, g) for u, v, g in cand if g not in used and rim[-1] in (u, v)), None)
+            if step is None:
+                break
+            used.append(step[2])
+            rim.append(step[1] if step[0] == rim[-1] else step[0])
+        if not orient[(c, rim[0], rim[1])]:
+            rim = rim[::-1]
+        for g in used:
+            visited[g] = True
+            deg.subtract(faces[g])
+        starts.append(len(seq))
+        seq += [c, *rim]
+    return seq, starts
+
+
+def test_patch_order_equals_the_rules_on_duplicates_and_flips():
+    # beyond the fixtures: duplicate faces in either winding (the orientation dict's last writer
+    # decides), flipped faces, holes and random soups
+    rng = np.random.default_rng(0)
+    sphere = trimesh.creation.icosphere(subdivisions=1)
+    for i in range(200):
+        if i % 4 == 0:
+            n_verts = int(rng.integers(3, 15))
+            f = rng.integers(0, n_verts, (int(rng.integers(1, 40)), 3))
+        else:
+            n_verts = len(sphere.vertices)
+            f = sphere.faces[rng.random(len(sphere.faces)) > 0.3]
+            if i % 4 >= 2:
+                dup = f[rng.integers(0, len(f), 5)]
+                f = np.vstack([f, dup[:, ::-1] if i % 4 == 3 else dup])
+                rng.shuffle(f)
+            flip = rng.random(len(f)) < 0.2
+            f[flip] = f[flip][:, ::-1]
+        f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])]
+        if len(f):
+            seq, starts = reference_patches(f.astype(np.int64), n_verts)
+            assert (seq.tolist(), starts.tolist()) == _rules_written_out([tuple(x) for x in f.tolist()], n_verts)
