@@ -11,7 +11,7 @@ order of their sorted vertex pairs (the rules in `reference_patches`' docstring)
 
 `parse_tokens` reads any int64 token array back into emitted vertices and fan faces; it never fails.
 
-Both work on plain int64 arrays; `pixarmesh.tokenizers.bpt` does the id arithmetic around them.
+All work on plain int64 arrays; `pixarmesh.tokenizers.bpt` does the id arithmetic around them.
 """
 
 from __future__ import annotations
@@ -209,8 +209,8 @@ def reference_patches(faces: np.ndarray, n_verts: int) -> tuple[np.ndarray, np.n
 @njit(cache=True)
 def _reference_chain(sel_u, sel_v, d, res):
     """The reference's rim around a centre: a chain over the centre's unvisited faces, given as the
-    pairs of their other vertices (sel_u < sel_v), sorted with their face index. Fills `res` with the rim; returns (rim length, chain positions (n,) of
-    the pairs used, in walk order).
+    pairs of their other vertices (sel_u < sel_v), sorted with their face index. Fills `res` with the
+    rim; returns (rim length, positions (length - 1,) of the pairs used, in walk order).
 
     The rim starts at the smallest vertex found in exactly one pair (else at the first pair's u); each
     step takes the first unused pair, in sorted order, holding the current vertex, until none is left.
@@ -248,6 +248,7 @@ def _reference_chain(sel_u, sel_v, d, res):
 
 @njit(cache=True)
 def _reference_traversal(faces, n_verts, last_same):
+    """`reference_patches` with last_same (F,): per face, the last face with the same three vertices."""
     n_faces = faces.shape[0]
     count, vptr, vfaces = _vertex_faces(faces, n_verts)  # count: unvisited faces per vertex
     max_deg = 0
