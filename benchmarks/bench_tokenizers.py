@@ -2,20 +2,19 @@
 
 Meshes: icospheres of 1,280 / 5,120 / 20,480 faces, a 10,000-face torus (genus 1), and the real scans
 pymeshlab ships in its `tests/sample_meshes` folder (normalized with `normalize_to_unit_cube`).
-Faces are counted as the encoder consumes them: after `quantize_mesh` at each tokenizer's resolution
-(EdgeRunner `order=meto`: as given). Times are the median of `--repeats` runs after one warm-up call
+Faces are counted as the encoder consumes them: its `consumed_mesh` where it has one (BPT: after
+the reference's own preparation for `bpt-compat`, BPT with `reference_compat: true`, which keeps
+duplicate faces; EdgeRunner: the mesh as given for `edgerunner-meto`, `order: meto`), else after
+`quantize_mesh` at its resolution. Times are the median of `--repeats` runs after one warm-up call
 (which also loads numba's compiled code). Each row also says whether `decode(encode(m))` gave back
-exactly the quantized face set (without faces inside one cell).
+exactly the consumed face set (without faces inside one cell, which no decoder returns).
 
-    .venv/bin/python benchmarks/bench_tokenizers.py [--repeats 7]
+    .venv/bin/python benchmarks/bench_tokenizers.py [--tokenizers edgerunner,edgerunner-meto,bpt,bpt-compat]
 
-A tokenizer is named `NAME` or `NAME:OPTION=VALUE` (e.g. `edgerunner:order=meto`, EdgeRunner's own
-traversal). A second table runs `edgerunner:order=meto` on the meshes of the reference fixture
+A second table runs `edgerunner-meto` on the meshes of the reference fixture
 (`tests/fixtures/edgerunner_meto.npz`: what EdgeRunner's `meto` consumed, placed at bin centres) and
 puts its times beside the reference's recorded ones (`edgerunner_meto_timings.json`, C++ via pybind11
 on a 2-core AMD EPYC VM), with whether the stream is the reference's token for token.
-
-    .venv/bin/python benchmarks/bench_tokenizers.py [--tokenizers edgerunner,edgerunner:order=meto,bpt]
 
 Prints the tables and writes `benchmarks/results/bench_tokenizers.json`. A tokenizer that fails to
 build (e.g. its module does not import) gets one row saying so instead of being left out.
@@ -43,18 +42,11 @@ from pixarmesh.geometry.mesh import face_key_set, normalize_to_unit_cube, quanti
 from pixarmesh.geometry.quantize import dequantize  # noqa: E402
 from pixarmesh.io import atomic_write_text  # noqa: E402
 from pixarmesh.tokenizers import available_tokenizers, build_tokenizer  # noqa: E402
-from pixarmesh.tokenizers._edgerunner_meto import meto_quantize  # noqa: E402
 
+VARIANTS = {"edgerunner-meto": ("edgerunner", {"order": "meto"}),
+            "bpt-compat": ("bpt", {"reference_compat": True})}  # name -> (tokenizer, options)
 SCANS = ("bunny.obj", "bunny10k_textured.obj", "bone.ply", "cow.obj", "airplane.obj")
-TOKENIZERS = ("edgerunner", "edgerunner:order=meto", "bpt")
 FIXTURES = ROOT / "tests" / "fixtures"
-
-
-def build_named(spec: str):
-    """The tokenizer `NAME` or `NAME:OPTION=VALUE`."""
-    name, _, option = spec.partition(":")
-    key, _, value = option.partition("=")
-    return build_tokenizer(name, **({key: value} if key else {}))
 
 
 def sample_mesh_dir() -> Path | None:
@@ -98,26 +90,18 @@ def _median_ms(fn, repeats: int, clock=time.perf_counter) -> float:
     return statistics.median(times) * 1e3
 
 
-def consumed_faces(tok, v, f) -> tuple[int, set]:
-    """(faces the encoder consumes, their set of proper grid triangles): EdgeRunner's meto order takes
-    the mesh as given with meto's quantizer, the others clean it with `quantize_mesh`."""
-    if getattr(tok, "order", None) == "meto":
-        keys = face_key_set(dequantize(meto_quantize(v, tok.resolution), tok.resolution), f)
-        return len(f), {k for k in keys if len(set(k)) == 3}  # the decoder drops faces within one cell
-    grid, qf = quantize_mesh(v, f, tok.resolution)
-    return len(qf), face_key_set(dequantize(grid, tok.resolution), qf)
-
-
 def bench_one(tok, name, v, f, repeats: int) -> dict:
-    num_faces, expected = consumed_faces(tok, v, f)
+    consumed = getattr(tok, "consumed_mesh", None)  # the mesh the encoder serializes, where it says
+    grid, qf = consumed(v, f) if consumed else quantize_mesh(v, f, tok.resolution)
     tokens = tok.encode(v, f)  # warm-up
     dv, df = tok.decode(tokens)
-    exact = face_key_set(dv, df) == expected
+    expected = {k for k in face_key_set(dequantize(grid, tok.resolution), qf) if len(set(k)) == 3}
+    exact = face_key_set(dv, df) == expected  # a face inside one cell (meto keeps such) never decodes
     row = {
         "mesh": name,
-        "faces": int(num_faces),
+        "faces": int(len(qf)),
         "tokens": int(len(tokens)),
-        "ratio": float(len(tokens) / (9 * num_faces)) if num_faces else float("nan"),
+        "ratio": float(len(tokens) / (9 * len(qf))) if len(qf) else float("nan"),
         "encode_ms": _median_ms(lambda: tok.encode(v, f), repeats),
         "decode_ms": _median_ms(lambda: tok.decode(tokens), repeats),
         "exact_round_trip": bool(exact),
@@ -165,8 +149,9 @@ def print_meto_reference(rows: list[dict]) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--tokenizers", default=",".join(TOKENIZERS),
-                    help=f"comma-separated NAME or NAME:OPTION=VALUE (registered: {', '.join(available_tokenizers())})")
+    ap.add_argument("--tokenizers", default=",".join(available_tokenizers() + list(VARIANTS)),
+                    help="comma-separated tokenizer names (default: all registered, and the variants "
+                         f"{', '.join(VARIANTS)})")
     ap.add_argument("--repeats", type=int, default=7, help="timed runs per measurement (median)")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "bench_tokenizers.json"))
     args = ap.parse_args(argv)
@@ -175,7 +160,8 @@ def main(argv=None) -> int:
     rows = []
     for tname in [t.strip() for t in args.tokenizers.split(",") if t.strip()]:
         try:
-            tok = build_named(tname)
+            base, options = VARIANTS.get(tname, (tname, {}))
+            tok = build_tokenizer(base, **options)
         except Exception as exc:
             rows.append({"tokenizer": tname, "error": f"failed to build: {type(exc).__name__}: {exc}"})
             continue

@@ -98,12 +98,10 @@ class EdgeRunnerTokenizer(MeshTokenizer):
 
     def encode_with_stats(self, vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, int]:
         """(tokens (T,) int64, number of sub-meshes) of a mesh; see the module docstring."""
+        grid, tris = self.consumed_mesh(vertices, faces)  # (V, 3), (F, 3) int64
         if self.order == "meto":
-            v, f = validate_mesh(vertices, faces)
-            tokens = meto_tokens(meto_quantize(v, self.resolution), f, self.coord_offset, self.l_id,
-                                 self.r_id, self.bom_id)[0]
+            tokens = meto_tokens(grid, tris, self.coord_offset, self.l_id, self.r_id, self.bom_id)[0]
             return tokens, int(np.count_nonzero(tokens == self.bom_id))
-        grid, tris = quantize_mesh(vertices, faces, self.resolution)  # (V, 3), (F, 3) int64
         if len(tris) == 0:
             return np.zeros(0, np.int64), 0
         nbr, nbr_edge = half_edge_neighbors(tris, len(grid))  # (F, 3) each
@@ -117,6 +115,17 @@ class EdgeRunnerTokenizer(MeshTokenizer):
             if best is None or submeshes < best_sub:
                 best, best_sub = tokens, submeshes
         return best, int(best_sub)
+
+    def consumed_mesh(self, vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(grid vertices (V', 3) int64, faces (F', 3) int64): the mesh `encode` serializes.
+
+        compact: `quantize_mesh` (cells merged, no degenerate or duplicate faces). meto: meto's own
+        quantizer on each vertex, the faces as given.
+        """
+        if self.order == "meto":
+            v, f = validate_mesh(vertices, faces)
+            return meto_quantize(v, self.resolution), f
+        return quantize_mesh(vertices, faces, self.resolution)
 
     def decode(self, tokens: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         toks = _as_int64(tokens)
