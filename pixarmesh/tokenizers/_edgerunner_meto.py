@@ -4,9 +4,8 @@ The released EdgeRunner base was trained on the streams of `meto` (`NVlabs/EdgeR
 `Engine_LR_ABSCO`, 512 bins). This module re-implements its rules from their description (see
 `tests/fixtures/edgerunner_meto.md` for the facts and the recorded streams it is checked against):
 
-- quantization (`meto_quantize`): each coordinate is rounded to float32, then
-  `min(int((x + 1) * n / 2), n - 1)` in float32 (it differs from `geometry.quantize` on a few
-  coordinates that float32 rounding moves across a bin edge);
+- quantization (`geometry.quantize.quantize_float32`, applied by the tokenizer): each coordinate is
+  rounded to float32, then `min(int((x + 1) * n / 2), n - 1)` in float32;
 - mesh: every vertex index is its own vertex (no merging of vertices that share a cell) and every
   face is kept, as `meto` consumes the arrays it is given;
 - half-edge `j` of face `[a, b, c]` has tip (opposite vertex) `tri[j]`, start `tri[j+1]`, end
@@ -36,18 +35,10 @@ from numba import njit
 
 from pixarmesh.tokenizers._stl_sort import stl_sort
 
-__all__ = ["meto_quantize", "meto_tokens"]
+__all__ = ["meto_tokens"]
 
 _L, _R, _E = 0, 1, 2  # face types as meto records them (E: the last face of a branch)
 _OK, _OPEN_LOOP, _BOUND = 0, 1, 2  # traversal status
-
-
-def meto_quantize(vertices: np.ndarray, n: int) -> np.ndarray:
-    """(V, 3) int64 bins of float `vertices` as meto's `Vertex` constructor computes them, all in
-    float32 and truncated; clipped to [0, n - 1] (meto clamps only above: the same on [-1, 1])."""
-    x = np.asarray(vertices, dtype=np.float64).astype(np.float32)  # pybind11 hands meto float32
-    q = np.trunc((x + np.float32(1)) * np.float32(n) / np.float32(2))
-    return np.clip(q, 0, n - 1).astype(np.int64)
 
 
 def _twins(tri: np.ndarray) -> np.ndarray:

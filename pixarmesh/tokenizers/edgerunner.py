@@ -56,8 +56,8 @@ from __future__ import annotations
 import numpy as np
 
 from pixarmesh.geometry.mesh import quantize_mesh, validate_mesh
-from pixarmesh.geometry.quantize import dequantize, quantize
-from pixarmesh.tokenizers._edgerunner_meto import meto_quantize, meto_tokens
+from pixarmesh.geometry.quantize import dequantize, quantize, quantize_float32
+from pixarmesh.tokenizers._edgerunner_meto import meto_tokens
 from pixarmesh.tokenizers._edgerunner_traversal import decode_faces, half_edge_neighbors, traverse
 from pixarmesh.tokenizers.base import MeshTokenizer
 from pixarmesh.tokenizers.grammar import GrammarBuilder
@@ -124,7 +124,7 @@ class EdgeRunnerTokenizer(MeshTokenizer):
         """
         if self.order == "meto":
             v, f = validate_mesh(vertices, faces)
-            return meto_quantize(v, self.resolution), f
+            return quantize_float32(v, self.resolution), f
         return quantize_mesh(vertices, faces, self.resolution)
 
     def decode(self, tokens: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

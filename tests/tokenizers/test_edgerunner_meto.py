@@ -57,6 +57,19 @@ def test_every_token_of_the_reference_stream_is_reproduced(name):
         f"{name}: {len(tokens)} tokens against {len(ref)}, first difference at {mismatch[:1]}")
 
 
+def test_float32_quantizer():
+    from pixarmesh.geometry.quantize import quantize, quantize_float32
+
+    x = -1.4542680739874819e-16  # a vertex of cone_8: meto consumed bin 256 (1 + x is 1.0 in float32)
+    assert (quantize_float32(np.array([x]), 512)[0], quantize(np.array([x]), 512)[0]) == (256, 255)
+    for n in (7, 512):
+        bins = np.arange(n)
+        assert np.array_equal(quantize_float32(dequantize(bins, n), n), bins)
+    assert quantize_float32(np.array([-1.0, 1.0, 1.5, -2.0]), 512).tolist() == [0, 511, 511, 0]
+    with pytest.raises(ValueError, match="NaN or infinite"):
+        quantize_float32(np.array([np.nan]), 512)
+
+
 def test_float_input_is_quantized_as_meto_does():
     """On these meshes float32 rounding moves some normalized coordinates across a bin edge, so a
     float64 floor gives other bins; the encoder uses meto's rule and gets the reference's stream."""
