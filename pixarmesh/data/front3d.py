@@ -36,7 +36,8 @@ from pixarmesh.data.schema import (
     is_object_class,
 )
 
-__all__ = ["PackedReader", "ImageRecord", "ObjectRecord", "DataError", "PredMasks", "read_ply"]
+__all__ = ["PackedReader", "ImageRecord", "ObjectRecord", "DataError", "PredMasks", "read_ply", "read_subset_file",
+           "load_mask_stack", "annotation_class"]
 
 SMALL_OBJECT_FIELDS = ("bounds", "transforms", "model_ids", "inst_ids")
 
@@ -88,7 +89,7 @@ class PredMasks:
 _SCORE_SUFFIX = re.compile(r"\(\s*(?P<score>[0-9.eE+-]+)\s*\)\s*$")  # Grounded-SAM's "chair(0.89)"
 
 
-def _annotation_class(o: dict, where: str) -> tuple[int, float | None]:
+def annotation_class(o: dict, where: str) -> tuple[int, float | None]:
     """(furniture class 1..11, the label's score suffix or None) of a predicted-mask annotation."""
     cid, label, suffix = o.get("class_id"), o.get("label"), None
     if isinstance(cid, str) and cid.strip().isdigit():
@@ -140,6 +141,41 @@ def _check_inst_ids(ids: list[int], where: str) -> None:
     dup = sorted({i for i in ids if ids.count(i) > 1})
     if dup:
         raise DataError(f"{where}: inst_id {dup[0]} given to more than one object")
+
+
+def read_subset_file(path: Path) -> list[dict]:
+    """Lines `{"image_id", "width", "height"}` of an evaluation subset file, or `DataError` naming the line."""
+    if not path.is_file():
+        raise DataError(f"{path}: evaluation subset file not found")
+    out = []
+    for n, line in enumerate(path.read_text().splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            item = json.loads(line)
+            out.append({"image_id": str(item["image_id"]), "width": int(item["width"]),
+                        "height": int(item["height"])})
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
+            raise DataError(f"{path}:{n}: bad subset line ({e})") from e
+    return out
+
+
+def load_mask_stack(path: Path, size: tuple[int, int] | None = None) -> np.ndarray:
+    """(K, H, W) bool masks from the `masks` array of an .npz ((K, 1, H, W) as SAM returns them is squeezed).
+
+    With `size` = the image's (H, W), masks of another size are a `DataError`.
+    """
+    try:
+        with np.load(path) as z:
+            masks = np.asarray(z["masks"]).astype(bool)
+    except Exception as e:
+        raise DataError(f"{path}: cannot read masks ({e})") from e
+    if masks.ndim == 4 and masks.shape[1] == 1:
+        masks = masks[:, 0]
+    if masks.ndim != 3:
+        raise DataError(f"{path}: masks must be (K, H, W) or (K, 1, H, W), got shape {masks.shape}")
+    _check_size(masks.shape[1:], size, "each mask", path)
+    return masks
 
 
 def read_ply(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
@@ -348,20 +384,7 @@ class PackedReader:
 
     def eval_subset(self, name: str) -> list[dict]:
         """Lines of `meta/<name>.jsonl` (e.g. "test_obj", "test_scene"): {"image_id", "width", "height"}."""
-        path = self.subset_path(name)
-        if not path.is_file():
-            raise DataError(f"{path}: evaluation subset file not found")
-        out = []
-        for n, line in enumerate(path.read_text().splitlines(), 1):
-            if not line.strip():
-                continue
-            try:
-                item = json.loads(line)
-                out.append({"image_id": str(item["image_id"]), "width": int(item["width"]),
-                            "height": int(item["height"])})
-            except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
-                raise DataError(f"{path}:{n}: bad subset line ({e})") from e
-        return out
+        return read_subset_file(self.subset_path(name))
 
     def pred_depth(self, uid: str, size: tuple[int, int] | None = None) -> np.ndarray:
         """(H, W) float32 metres from `pred/depth/{uid}.png` (16-bit, v / 65535 * 20; 0 -> NaN).
@@ -389,16 +412,7 @@ class PackedReader:
         for p in (mpath, apath):
             if not p.is_file():
                 raise DataError(f"{p}: predicted mask file not found")
-        try:
-            with np.load(mpath) as z:
-                masks = np.asarray(z["masks"]).astype(bool)
-        except Exception as e:
-            raise DataError(f"{mpath}: cannot read masks ({e})") from e
-        if masks.ndim == 4 and masks.shape[1] == 1:  # (K, 1, H, W) as SAM returns them
-            masks = masks[:, 0]
-        if masks.ndim != 3:
-            raise DataError(f"{mpath}: masks must be (K, H, W) or (K, 1, H, W), got shape {masks.shape}")
-        _check_size(masks.shape[1:], size, "each mask", mpath)
+        masks = load_mask_stack(mpath, size)
         try:
             ann = json.loads(apath.read_text())
             objects = [dict(o) for o in ann["objects"]]
@@ -413,6 +427,6 @@ class PackedReader:
             if not 0 <= index < len(masks):
                 raise DataError(f"{apath}: annotation index {o.get('index')} out of range for {len(masks)} masks")
             o["index"] = index
-            o["class_id"], suffix = _annotation_class(o, str(apath))
+            o["class_id"], suffix = annotation_class(o, str(apath))
             o["score"] = score if score is not None else suffix if suffix is not None else 1.0
         return PredMasks(masks, objects)

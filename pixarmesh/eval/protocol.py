@@ -29,20 +29,13 @@ import trimesh
 from pixarmesh.eval.align import AlignSettings, align_7dof
 from pixarmesh.eval.metrics import chamfer_distance, chamfer_one_way, f_score
 from pixarmesh.geometry.boxes import transform_points
+from pixarmesh.geometry.mesh import sample_surface
 from pixarmesh.schema import EvalConfig
 
 __all__ = ["sample_surface", "has_area", "normalize_cloud", "object_metrics", "scene_metrics", "oriented_extents",
            "prealign_scale"]
 
 Mesh = tuple[np.ndarray, np.ndarray]  # (vertices (V, 3), faces (F, 3))
-
-
-def sample_surface(vertices: np.ndarray, faces: np.ndarray, count: int, seed: int) -> np.ndarray:
-    """(count, 3) points uniform over the surface area (seeded)."""
-    mesh = trimesh.Trimesh(np.asarray(vertices, np.float64), np.asarray(faces, np.int64), process=False)
-    if len(mesh.faces) == 0 or mesh.area <= 0:
-        raise ValueError("cannot sample a mesh without area")
-    return np.asarray(trimesh.sample.sample_surface(mesh, count, seed=seed)[0], dtype=np.float64)
 
 
 def has_area(vertices: np.ndarray, faces: np.ndarray) -> bool:

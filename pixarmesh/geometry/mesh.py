@@ -4,6 +4,7 @@
 - `quantize_mesh`: quantize to N bins, merge vertices that share a cell, drop degenerate faces (a
   repeated vertex) and duplicate faces (`drop_duplicate_faces`: the same three vertices in any order;
   the first one is kept), drop unreferenced vertices;
+- `sample_surface`: seeded area-uniform surface points (the evaluation protocol's sampler);
 - `normalize_to_unit_cube`: the canonical object frame of DESIGN §3 (AABB centred, longest side spans
   [-bound, bound]).
 """
@@ -14,7 +15,7 @@ import numpy as np
 
 from pixarmesh.geometry.quantize import quantize
 
-__all__ = ["validate_mesh", "quantize_mesh", "drop_duplicate_faces", "normalize_to_unit_cube", "face_key_set"]
+__all__ = ["validate_mesh", "quantize_mesh", "drop_duplicate_faces", "normalize_to_unit_cube", "face_key_set", "sample_surface"]
 
 
 def validate_mesh(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
@@ -125,3 +126,13 @@ def normalize_to_unit_cube(vertices, bound: float = 0.95) -> tuple[np.ndarray, n
         raise ValueError("cannot normalize a mesh whose vertices all coincide")
     scale = 2 * bound / extent
     return (v - centre) * scale, centre, scale
+
+
+def sample_surface(vertices: np.ndarray, faces: np.ndarray, count: int, seed: int) -> np.ndarray:
+    """(count, 3) points uniform over the surface area (seeded)."""
+    import trimesh
+
+    mesh = trimesh.Trimesh(np.asarray(vertices, np.float64), np.asarray(faces, np.int64), process=False)
+    if len(mesh.faces) == 0 or mesh.area <= 0:
+        raise ValueError("cannot sample a mesh without area")
+    return np.asarray(trimesh.sample.sample_surface(mesh, count, seed=seed)[0], dtype=np.float64)
