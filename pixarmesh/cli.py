@@ -46,6 +46,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder: metrics.json, details.json, table.md, table.tex")
     p.add_argument("--config", default=None, help="YAML config whose eval section sets the protocol (default: the paper's)")
     p.add_argument("--device", default=None, help="torch device for the alignment (default: cpu)")
+    p.add_argument("--eval-data", default=None, help="released evaluation-data folder: GT meshes, scene points and boxes from it")
+    p.add_argument("--pred-layout", choices=("ours", "official"), default="ours",
+                   help="official: --pred folders hold {uid}_{obj}.ply / {uid}.glb (see pixarmesh.eval.official)")
     p.add_argument("overrides", nargs="*", help="eval.key=value overrides, e.g. eval.restarts=8")
     p.set_defaults(func=_run_eval)
 
@@ -211,7 +214,7 @@ def _run_eval(args: argparse.Namespace) -> int:
 
     try:
         metrics = run_eval(args.pred, args.data, args.out, cfg.eval, baseline_dirs=args.baseline,
-                           split=args.split, device=args.device)
+                           split=args.split, device=args.device, eval_data=args.eval_data, pred_layout=args.pred_layout)
     except (DataError, FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -5,7 +5,8 @@ normalize each cloud independently (AABB centre at the origin, divided by its lo
 7-DoF alignment of prediction onto GT on `fit_points` of them (`object_steps` Adam steps), then score
 all points: Chamfer distance and F-score.
 
-Scene level: compose the predicted objects and the GT objects into one mesh each, sample both,
+Scene level: compose the predicted objects and the GT objects into one mesh each, sample both (or
+take the released GT points as they are),
 pre-align the prediction by the cube root of the oriented-box volume ratio and by the centroids, fit a
 7-DoF alignment (`scene_steps`), then score CD, CD-S (prediction -> GT only) and F-score.
 
@@ -134,14 +135,27 @@ def _compose(meshes: list[Mesh]) -> Mesh:
     return np.concatenate(vs), np.concatenate(fs)
 
 
-def scene_metrics(pred: list[Mesh], gt: list[Mesh], cfg: EvalConfig, seed: int = 0, device=None) -> dict:
-    """CD / CD-S / F-score of a composed predicted scene against the GT scene (meshes in any frames)."""
-    gt_pts = sample_surface(*_compose(gt), cfg.points_per_mesh, seed=cfg.seed + seed)
+def scene_metrics(pred: list[Mesh], gt: list[Mesh] | np.ndarray, cfg: EvalConfig, seed: int = 0, device=None) -> dict:
+    """CD / CD-S / F-score of a composed predicted scene against the GT scene.
+
+    `gt`: GT meshes (composed and sampled like the prediction), or (N, 3) GT points used as given (the
+    released GT's rule). The predicted meshes may be in any frame; `alignment` in the result is the
+    (4, 4) map from their frame onto the GT's (pre-alignment, then the 7-DoF fit), absent when the
+    prediction is missing.
+    """
+    if isinstance(gt, np.ndarray):
+        gt_pts = np.asarray(gt, np.float64)
+    else:
+        gt_pts = sample_surface(*_compose(gt), cfg.points_per_mesh, seed=cfg.seed + seed)
     pred = [m for m in pred if m is not None and has_area(*m)]
     if not pred:
         return _failed(gt_pts, cfg, one_way=True)
     pred_pts = sample_surface(*_compose(pred), cfg.points_per_mesh, seed=cfg.seed + seed + 1)
     scale = prealign_scale(gt_pts, pred_pts)
-    pre = (pred_pts - pred_pts.mean(axis=0)) * scale + gt_pts.mean(axis=0)
+    pre_t = np.eye(4)  # x -> scale * (x - pred centroid) + GT centroid
+    pre_t[:3, :3] *= scale
+    pre_t[:3, 3] = gt_pts.mean(axis=0) - scale * pred_pts.mean(axis=0)
+    pre = transform_points(pre_t, pred_pts)
     fit = align_7dof(pre, gt_pts, _settings(cfg, cfg.scene_steps, cfg.seed + seed), device=device)
-    return {**_scores(transform_points(fit.transform, pre), gt_pts, cfg, one_way=True), "failed": False}
+    return {**_scores(transform_points(fit.transform, pre), gt_pts, cfg, one_way=True), "failed": False,
+            "alignment": (fit.transform @ pre_t).tolist()}

@@ -2,7 +2,8 @@
 
 `metrics.json` holds, at the top level, the metrics of the first prediction folder (`object`, `scene`,
 `layout`, `coverage`, `faces_per_scene`, `vertices_per_scene`, `seconds_per_scene`, `inputs`,
-`grow_boxes`, `protocol`), under `baseline` those of the baseline folder with the same inputs (if any), and under
+`grow_boxes`, `protocol`: with `gt_source` (the packed dataset or the evaluation-data folder),
+`gt_missing`, `box_iou` and `pred_layout`), under `baseline` those of the baseline folder with the same inputs (if any), and under
 `runs` every folder's metrics; per-object and per-scene rows go to `details.json`.
 """
 
@@ -12,6 +13,7 @@ import json
 from pathlib import Path
 
 from pixarmesh.eval.evaluate import evaluate_predictions
+from pixarmesh.eval.official import read_official
 from pixarmesh.eval.tables import latex_main_table, markdown_tables
 from pixarmesh.io import atomic_write_text
 from pixarmesh.schema import EvalConfig
@@ -26,13 +28,21 @@ def summary_of(run: dict) -> dict:
 
 
 def run_eval(pred_dirs: list[str | Path], data_root: str | Path, out: str | Path, cfg: EvalConfig,
-             baseline_dirs: list[str | Path] = (), split: str = "test", device=None, progress: bool = True) -> dict:
-    """Evaluate every folder, write the reports under `out`, return the metrics.json content."""
+             baseline_dirs: list[str | Path] = (), split: str = "test", device=None, progress: bool = True,
+             eval_data: str | Path | None = None, pred_layout: str = "ours") -> dict:
+    """Evaluate every folder, write the reports under `out`, return the metrics.json content.
+
+    `eval_data`: score against the released evaluation data instead of the packed dataset's GT;
+    `pred_layout` "official": the `--pred` folders are in the official output layout (`eval.official`).
+    """
     if not pred_dirs:
         raise ValueError("need at least one prediction folder")
+    if pred_layout not in ("ours", "official"):
+        raise ValueError(f"pred_layout must be 'ours' or 'official', got {pred_layout!r}")
     out = Path(out)
-    runs = [evaluate_predictions(d, data_root, cfg, split=split, device=device, progress=progress)
-            for d in [*pred_dirs, *baseline_dirs]]
+    preds = [read_official(d) if pred_layout == "official" else d for d in pred_dirs]
+    runs = [evaluate_predictions(d, data_root, cfg, split=split, device=device, progress=progress, eval_data=eval_data)
+            for d in [*preds, *baseline_dirs]]
     main = summary_of(runs[0])
     baselines = [summary_of(r) for r in runs[len(pred_dirs):]]
     same = [b for b in baselines if b["inputs"] == main["inputs"]] or baselines

@@ -4,7 +4,8 @@ Table 1 (main): scene CD, CD-S, F-score and object CD, F-score, CD shown x10^3. 
 layout (box IoU %), face-count (|F|, |V| per scene), runtime (seconds per scene) and, when runs with
 different GT inputs are given, the error-analysis rows (which inputs were ground truth). The protocol
 line under each table says which settings produced the numbers (a CPU run may use fewer points and
-restarts than the paper's), and whether failed objects were dropped from the averages.
+restarts than the paper's), whether failed objects were dropped from the averages, which GT was used
+(the packed dataset's or the released evaluation data) and which GT files were missing.
 """
 
 from __future__ import annotations
@@ -21,7 +22,9 @@ def run_label(run: dict) -> str:
     name = {"pixarmesh": "PixARMesh", "baseline": "Baseline (class means)",
             "baseline_no_classes": "Baseline (all-class means, no labels)"}.get(run.get("method"), run.get("method", "?"))
     inputs = run.get("inputs") or {}
-    parts = [f"{'GT' if inputs.get(k) == 'gt' else 'pred'} {k}" for k in ("depth", "masks") if k in inputs]
+    released = {"depth": "aligned Depth Pro depth", "masks": "Grounded-SAM masks"}  # infer --eval-data
+    parts = [f"GT {k}" if inputs.get(k) == "gt" else released[k] if inputs.get("source") == "eval-data" else f"pred {k}"
+             for k in ("depth", "masks") if k in inputs]
     if inputs.get("layout") == "gt":
         parts.append("GT layout")
     if run.get("grow_boxes") is not None:
@@ -41,7 +44,19 @@ def protocol_line(protocol: dict) -> str:
     return (f"Protocol: {p['points_per_mesh']} points per mesh, alignment {p['restarts']} restarts x "
             f"{p['object_steps']}/{p['scene_steps']} steps (object/scene) on {p['fit_points']} points, F-score at "
             f"{p['f_threshold']} (squared distance); {p['object_images']} object / {p['scene_images']} scene images "
-            f"({subsets}{unreadable}); {small}; {skip}.")
+            f"({subsets}{unreadable}); {small}; {skip}; {_gt_text(p)}.")
+
+
+def _gt_text(p: dict) -> str:
+    """Which GT was scored against, the box IoU rule, and the GT files missing (their items not scored)."""
+    source = p.get("gt_source", "packed")
+    gt = ("GT: the packed dataset's meshes" if source == "packed" else
+          f"GT: the evaluation data {source} (undecimated meshes, scene points, boxes)")
+    rule = ("box IoU of the aligned meshes' boxes (official rule)" if p.get("box_iou") == "aligned"
+            else "box IoU of the placed boxes in metres")
+    missing = p.get("gt_missing") or {}
+    lost = "; NOT scored for " + ", ".join(f"{n} x {why}" for why, n in sorted(missing.items())) if missing else ""
+    return f"{gt}, {rule}{lost}"
 
 
 def markdown_tables(runs: list[dict]) -> str:
