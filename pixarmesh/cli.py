@@ -149,6 +149,7 @@ def _add_inference_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="output folder: {uid}/prediction.json + meshes, summary.json (resumable)")
     p.add_argument("--depth", choices=("gt", "pred"), default="gt", help="depth input")
     p.add_argument("--masks", choices=("gt", "pred"), default="gt", help="instance masks input")
+    p.add_argument("--eval-data", default=None, help="released evaluation-data folder: pred depth / masks = its aligned Depth Pro / Grounded-SAM")
 
 
 def _add_perception_args(p: argparse.ArgumentParser) -> None:
@@ -369,7 +370,7 @@ def _run_infer(args: argparse.Namespace) -> int:
     try:
         summary = infer(args.checkpoint, args.data, args.out, args.split, args.subset, args.depth, args.masks,
                         args.layout, args.temperature, args.top_k, args.top_p, args.seed, args.max_new_tokens,
-                        args.device, args.gt_face_counts, args.grow_boxes)
+                        args.device, args.gt_face_counts, args.grow_boxes, eval_data=args.eval_data)
     except (DataError, FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -383,7 +384,7 @@ def _run_baseline(args: argparse.Namespace) -> int:
 
     try:
         summary = baseline(args.data, args.out, args.split, args.subset, args.depth, args.masks, args.train_split,
-                           args.max_candidates, use_classes=not args.no_classes)
+                           args.max_candidates, use_classes=not args.no_classes, eval_data=args.eval_data)
     except (DataError, FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

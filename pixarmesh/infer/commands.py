@@ -12,8 +12,11 @@ __all__ = ["infer", "baseline"]
 def infer(checkpoint: str, data: str, out: str, split: str = "test", subset: str | None = None, depth: str = "gt",
           masks: str = "gt", layout: str = "pred", temperature: float = 0.0, top_k: int = 0, top_p: float = 1.0,
           seed: int = 0, max_new_tokens: int | None = None, device: str | None = None,
-          gt_face_counts: bool = False, grow_boxes: float | None = None) -> dict:
-    """Model inference over a split; returns the summary (also in `out/summary.json`)."""
+          gt_face_counts: bool = False, grow_boxes: float | None = None, eval_data: str | None = None) -> dict:
+    """Model inference over a split; returns the summary (also in `out/summary.json`).
+
+    `eval_data`: predicted depth and masks from this evaluation-data folder (aligned Depth Pro, Grounded-SAM).
+    """
     from pixarmesh.infer.loading import load_inference_model
     from pixarmesh.infer.scene import ModelPredictor
     from pixarmesh.models.generate import SamplingConfig
@@ -28,12 +31,12 @@ def infer(checkpoint: str, data: str, out: str, split: str = "test", subset: str
     predictor = ModelPredictor(model, tok, sampling, device_of, str(checkpoint), layout, gt_face_counts, grow_boxes,
                                weights_sha256(checkpoint), precision=cfg.train.precision)
     ids = read_subset(subset, data) if subset else None
-    return run_inference(predictor, cfg, split, out, ids, layout=layout)
+    return run_inference(predictor, cfg, split, out, ids, layout=layout, eval_data=eval_data)
 
 
 def baseline(data: str, out: str, split: str = "test", subset: str | None = None, depth: str = "gt",
              masks: str = "gt", train_split: str | None = None, max_candidates: int = 32, points: int = 2000,
-             seed: int = 0, use_classes: bool = True) -> dict:
+             seed: int = 0, use_classes: bool = True, eval_data: str | None = None) -> dict:
     """Fit the baseline on the train split, run it over `split`; returns the summary.
 
     `use_classes=False`: the all-classes statistics for every object (see `BaselinePredictor`).
@@ -46,11 +49,11 @@ def baseline(data: str, out: str, split: str = "test", subset: str | None = None
     train_split = train_split or cfg.data.train_split
     predictor = BaselinePredictor(None, f"baseline fitted on split {train_split!r} of {data}", use_classes,
                                   {"train_split": train_split, "max_candidates": max_candidates, "points": points, "seed": seed})
-    check_resumable(out, run_settings(predictor, run_inputs(cfg, "pred")))  # before the (slow) fit and its file
+    check_resumable(out, run_settings(predictor, run_inputs(cfg, "pred", eval_data)))  # before the (slow) fit and its file
     reader = PackedReader(data)
     predictor.stats = fit_baseline(reader, reader.root / cfg.data.processed_dir, train_split, max_candidates, points, seed)
     Path(out).mkdir(parents=True, exist_ok=True)
     write_stats(Path(out) / "baseline_stats.json", predictor.stats, train_split)
     ids = read_subset(subset, data) if subset else None
-    return run_inference(predictor, cfg, split, out, ids, layout="pred")
+    return run_inference(predictor, cfg, split, out, ids, layout="pred", eval_data=eval_data)
 

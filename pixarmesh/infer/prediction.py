@@ -1,6 +1,7 @@
 """The prediction format one image's reconstruction is stored in (`DIR/{uid}/prediction.json`), and its reader.
 
-    {"uid", "split", "inputs": {"depth", "masks", "layout"}, "method": "pixarmesh" | "baseline" | "baseline_no_classes",
+    {"uid", "split", "inputs": {"depth", "masks", "layout"[, "source": "eval-data", "eval_data": DIR]},
+     "method": "pixarmesh" | "baseline" | "baseline_no_classes",
      "checkpoint", "seconds", "normalization": {"centre": [3], "scale", "yaw"},
      "grow_boxes": null | quantile (decoded boxes grown to the observed points; absent = null),
      "settings": null | {...} (what else made it: the model's weights SHA-256, sampling and face-count
@@ -104,6 +105,7 @@ def read_prediction(path: str | Path) -> ImagePrediction:
     try:
         d = json.loads(path.read_text())
         inputs = {k: str(d["inputs"][k]) for k in ("depth", "masks", "layout")}
+        inputs.update({k: str(d["inputs"][k]) for k in ("source", "eval_data") if k in d["inputs"]})
         norm = d["normalization"]
         normalization = {"centre": [float(x) for x in norm["centre"]], "scale": float(norm["scale"]),
                          "yaw": float(norm["yaw"])}

@@ -38,6 +38,7 @@ import numpy as np
 
 from pixarmesh.data.augment import SceneTransform, fit_scene_transform
 from pixarmesh.data.dataset import ObjectDataset, load_processed, match_pred_masks
+from pixarmesh.data.eval_data import EvalDataReader
 from pixarmesh.data.front3d import DataError, ImageRecord
 from pixarmesh.geometry.boxes import transform_points
 from pixarmesh.geometry.camera import depth_to_gravity, gravity_from_camera
@@ -228,9 +229,16 @@ def run_settings(predictor, inputs: dict) -> dict:
             "settings": getattr(predictor, "settings", None)}
 
 
-def run_inputs(cfg, layout: str) -> dict:
-    """The `inputs` record of a run: depth and masks of the config, and the layout."""
-    return {"depth": cfg.data.depth, "masks": cfg.data.masks, "layout": layout}
+def run_inputs(cfg, layout: str, eval_data: str | Path | None = None) -> dict:
+    """The `inputs` record of a run: depth and masks of the config, and the layout.
+
+    With `eval_data` and a predicted input, the predicted inputs are the evaluation data's (aligned
+    Depth Pro depth, Grounded-SAM masks): `source` "eval-data" and the folder are recorded.
+    """
+    inputs = {"depth": cfg.data.depth, "masks": cfg.data.masks, "layout": layout}
+    if eval_data is not None and "pred" in (cfg.data.depth, cfg.data.masks):
+        inputs.update(source="eval-data", eval_data=str(eval_data))
+    return inputs
 
 
 def check_resumable(out: str | Path, want: dict) -> dict[str, ImagePrediction]:
@@ -264,17 +272,21 @@ def check_resumable(out: str | Path, want: dict) -> dict[str, ImagePrediction]:
 
 
 def run_inference(predictor, cfg, split: str, out: str | Path, subset: list[str] | None = None,
-                  layout: str = "pred") -> dict:
-    """Run `predictor` over the images of `split` (optionally only `subset` uids); returns and writes the summary."""
+                  layout: str = "pred", eval_data: str | Path | None = None) -> dict:
+    """Run `predictor` over the images of `split` (optionally only `subset` uids); returns and writes the summary.
+
+    `eval_data`: the predicted depth and masks come from this evaluation-data folder (`EvalDataReader`).
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    ds = ObjectDataset(cfg, split, train=False, targets=False)
+    reader = EvalDataReader(cfg.data.root, eval_data) if eval_data is not None else None
+    ds = ObjectDataset(cfg, split, train=False, targets=False, reader=reader)
     by_row: dict[int, list[tuple[int, int]]] = defaultdict(list)
     for i, (row, k) in enumerate(ds.items):
         by_row[row].append((i, k))
     uids = ds.reader.object_table(split)["uid"]
     wanted = None if subset is None else set(subset)
-    inputs = run_inputs(cfg, layout)
+    inputs = run_inputs(cfg, layout, eval_data)
     finished = check_resumable(out, run_settings(predictor, inputs))  # before any new work is written
     counts = {"selected": 0, "done": 0, "skipped": 0, "failed": 0}
     failures: Counter = Counter()
