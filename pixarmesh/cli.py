@@ -51,6 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="official: --pred folders hold {uid}_{obj}.ply / {uid}.glb (see pixarmesh.eval.official)")
     p.add_argument("overrides", nargs="*", help="eval.key=value overrides, e.g. eval.restarts=8")
     p.set_defaults(func=_run_eval)
+    _add_reproduce_parser(sub)
 
     p = sub.add_parser("demo", help="run the pipeline on the embedded toy world (what `make demo` runs)")
     p.add_argument("--out", default="runs/demo", help="output folder")
@@ -134,6 +135,36 @@ def build_parser() -> argparse.ArgumentParser:
                    help="ignore class labels: the all-classes mean box and medoid for every object (method baseline_no_classes)")
     p.set_defaults(func=_run_baseline)
     return parser
+
+
+def _add_reproduce_parser(sub) -> None:
+    p = sub.add_parser("reproduce", help="table1: the paper's Table 1 (+ layout, faces, runtime) from a checkpoint and the evaluation data")
+    p.add_argument("what", choices=("table1",), help="what to reproduce")
+    p.add_argument("--checkpoint", required=True, help="run dir, checkpoints/ folder, step folder or model.safetensors")
+    p.add_argument("--data", required=True, help="dataset root (packed/, processed/)")
+    p.add_argument("--eval-data", required=True, help="released evaluation-data folder (see README, Evaluation)")
+    p.add_argument("--out", required=True, help="output folder: table1.md, table1.tex, metrics.json, infer_*/, eval_*/ (resumable)")
+    p.add_argument("--config", default=None, help="YAML config whose eval section sets the protocol (default: the paper's)")
+    p.add_argument("--device", default=None, help="torch device (default: cuda when available, else cpu)")
+    p.add_argument("--max-new-tokens", type=int, default=None, help="token cap per object (default model.max_seq_len - 1)")
+    p.add_argument("overrides", nargs="*", help="eval.key=value overrides, e.g. eval.restarts=6")
+    p.set_defaults(func=_run_reproduce)
+
+
+def _run_reproduce(args: argparse.Namespace) -> int:
+    cfg = _config(args)
+    from pixarmesh.data.front3d import DataError
+    from pixarmesh.reproduce import reproduce_table1
+
+    try:
+        result = reproduce_table1(args.checkpoint, args.data, args.eval_data, args.out, cfg.eval, args.device,
+                                  args.max_new_tokens)
+    except (DataError, FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(result["table"])
+    print(f"wrote {args.out}/table1.md, table1.tex, metrics.json")
+    return 0
 
 
 def _add_grow_boxes_arg(p: argparse.ArgumentParser) -> None:

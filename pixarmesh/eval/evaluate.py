@@ -262,10 +262,12 @@ def _load(predictions) -> PredictionSet | OfficialSet:
 
 def evaluate_predictions(predictions: str | Path | PredictionSet | OfficialSet, data_root: str | Path, cfg: EvalConfig,
                          split: str = "test", device=None, progress: bool = False,
-                         eval_data: str | Path | EvalData | None = None) -> dict:
+                         eval_data: str | Path | EvalData | None = None,
+                         levels: tuple[str, ...] = ("object", "scene")) -> dict:
     """Metrics of one prediction folder (see the module docstring); plain JSON-ready dict.
 
     `predictions`: a folder of ours, or an `OfficialSet` (`pixarmesh.eval.official.read_official`).
+    `levels`: the levels scored (a run made for one level, e.g. with the GT layout, scores only that).
     """
     preds = _load(predictions)
     reader = PackedReader(data_root)
@@ -274,8 +276,8 @@ def evaluate_predictions(predictions: str | Path | PredictionSet | OfficialSet, 
     else:
         source = _PackedGT(reader)
     aligned = eval_data is not None or isinstance(preds, OfficialSet)
-    obj_uids, obj_subset = source.subset(split, "obj")
-    scene_uids, scene_subset = source.subset(split, "scene")
+    obj_uids, obj_subset = source.subset(split, "obj") if "object" in levels else ([], None)
+    scene_uids, scene_subset = source.subset(split, "scene") if "scene" in levels else ([], None)
     t0 = time.perf_counter()
     object_rows, scene_rows, failures, gt_missing = [], [], Counter(), Counter()
     small_masks = gt_total = gt_covered = 0

@@ -29,7 +29,8 @@ def summary_of(run: dict) -> dict:
 
 def run_eval(pred_dirs: list[str | Path], data_root: str | Path, out: str | Path, cfg: EvalConfig,
              baseline_dirs: list[str | Path] = (), split: str = "test", device=None, progress: bool = True,
-             eval_data: str | Path | None = None, pred_layout: str = "ours") -> dict:
+             eval_data: str | Path | None = None, pred_layout: str = "ours",
+             levels: tuple[str, ...] = ("object", "scene")) -> dict:
     """Evaluate every folder, write the reports under `out`, return the metrics.json content.
 
     `eval_data`: score against the released evaluation data instead of the packed dataset's GT;
@@ -41,8 +42,8 @@ def run_eval(pred_dirs: list[str | Path], data_root: str | Path, out: str | Path
         raise ValueError(f"pred_layout must be 'ours' or 'official', got {pred_layout!r}")
     out = Path(out)
     preds = [read_official(d) if pred_layout == "official" else d for d in pred_dirs]
-    runs = [evaluate_predictions(d, data_root, cfg, split=split, device=device, progress=progress, eval_data=eval_data)
-            for d in [*preds, *baseline_dirs]]
+    runs = [evaluate_predictions(d, data_root, cfg, split=split, device=device, progress=progress, eval_data=eval_data,
+                                 levels=levels) for d in [*preds, *baseline_dirs]]
     main = summary_of(runs[0])
     baselines = [summary_of(r) for r in runs[len(pred_dirs):]]
     same = [b for b in baselines if b["inputs"] == main["inputs"]] or baselines
