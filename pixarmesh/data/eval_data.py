@@ -22,6 +22,9 @@ Units and frames, as the official scripts use each file:
   frame (Y up), i.e. a gravity-rectified OpenCV camera frame (x right, y down, z forward). Units: the
   Chamfer distances and the F-score thresholds are in the GT points' units, taken as metres (the
   points are the scene's surface; nothing in the scripts rescales them);
+- boxes: the scripts compare them with the axis-aligned boxes of the aligned predicted meshes; they
+  do not show whether the released boxes are oriented (placed local AABBs, as the training targets
+  are) or axis-aligned in that frame, and this reader takes them as given;
 - aligned depth: read with `np.load` and used as the metric depth in metres at the image's size,
   pixels <= 1e-6 invalid; "aligned" means a scale and shift fitted to the GT depth (the official
   `align_depth`: RANSAC linear regression on the valid GT pixels), so it carries GT information;
