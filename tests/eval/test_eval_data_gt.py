@@ -3,14 +3,12 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 import trimesh
 
+from pixarmesh.cli import main
 from pixarmesh.data.augment import SceneTransform
 from pixarmesh.data.front3d import PackedReader
 from pixarmesh.data.schema import CLASS_NAMES, is_object_class
@@ -22,7 +20,6 @@ from pixarmesh.geometry.boxes import aabb_corners, transform_points
 from pixarmesh.geometry.mesh import normalize_to_unit_cube
 from pixarmesh.schema import EvalConfig
 
-REPO = Path(__file__).resolve().parents[2]
 SMALL = EvalConfig(points_per_mesh=600, fit_points=300, restarts=4, object_steps=30, scene_steps=40, min_mask_area=0)
 METRICS = [("object", "cd"), ("object", "f_score"), ("object", "count"), ("object", "failed"), ("scene", "cd"),
            ("scene", "cd_s"), ("scene", "f_score"), ("scene", "f_score_loose"), ("layout", "box_iou"),
@@ -35,7 +32,7 @@ def _get(res: dict, key: tuple):
     return res
 
 
-def write_predictions(root: Path, out: Path, stretch: float = 1.0, fail_first: bool = False) -> None:
+def write_predictions(root, out, stretch: float = 1.0, fail_first: bool = False) -> None:
     """Our prediction layout: each GT object's canonical mesh (x stretched by `stretch` on every other object)."""
     reader = PackedReader(root)
     st = SceneTransform(np.array([0.1, -0.2, 1.5]), 0.4, 0.3)
@@ -144,12 +141,10 @@ def test_missing_gt_files_are_counted_named_and_not_fatal(toy_world, eval_data, 
 def test_cli_scores_the_official_layout_against_the_eval_data(toy_world, eval_data, tmp_path):
     write_predictions(toy_world, tmp_path / "ours")
     write_official_layout(tmp_path / "ours", toy_world, tmp_path / "official")
-    r = subprocess.run([sys.executable, "-m", "pixarmesh", "eval", "--pred", str(tmp_path / "official"),
-                        "--pred-layout", "official", "--eval-data", str(eval_data), "--data", str(toy_world),
-                        "--out", str(tmp_path / "ev"), "eval.points_per_mesh=600", "eval.fit_points=300",
-                        "eval.restarts=4", "eval.object_steps=20", "eval.scene_steps=20", "eval.min_mask_area=0"],
-                       capture_output=True, text=True, cwd=REPO)
-    assert r.returncode == 0, r.stderr
+    rc = main(["eval", "--pred", str(tmp_path / "official"), "--pred-layout", "official", "--eval-data", str(eval_data),
+               "--data", str(toy_world), "--out", str(tmp_path / "ev"), "eval.points_per_mesh=600", "eval.fit_points=300",
+               "eval.restarts=4", "eval.object_steps=20", "eval.scene_steps=20", "eval.min_mask_area=0"])
+    assert rc == 0
     m = json.loads((tmp_path / "ev" / "metrics.json").read_text())
     assert m["protocol"]["gt_source"] == str(eval_data) and m["protocol"]["pred_layout"] == "official"
     assert m["protocol"]["object_subset"] == "test_obj_sub_100.jsonl (eval data)"
