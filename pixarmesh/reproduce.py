@@ -101,7 +101,7 @@ def _cell(x, digits: int) -> str:
 def _markdown(rows: list[tuple[str, dict]], notes: list[str]) -> str:
     lines = ["| Row | " + " | ".join(c[1] for c in _COLUMNS) + " |", "|---" * (len(_COLUMNS) + 1) + "|"]
     lines += [f"| {name} | " + " | ".join(_cell(v.get(k), d) for k, _, d in _COLUMNS) + " |" for name, v in rows]
-    return "\n".join(lines + [""] + notes) + "\n"
+    return "\n".join(lines + [""] + [n + "\n" for n in notes])
 
 
 def _latex(rows: list[tuple[str, dict]], notes: list[str]) -> str:
@@ -121,7 +121,7 @@ def reproduce_table1(checkpoint: str, data: str, eval_data: str, out: str | Path
     Returns metrics.json's content plus `table` (table1.md's text). `cfg` None: the paper's protocol.
     """
     from pixarmesh.config import load_config
-    from pixarmesh.eval.tables import protocol_line
+    from pixarmesh.eval.tables import protocol_line, run_label
     from pixarmesh.infer.commands import infer
     from pixarmesh.infer.loading import find_run_config
 
@@ -137,7 +137,8 @@ def reproduce_table1(checkpoint: str, data: str, eval_data: str, out: str | Path
     ours, paper = _ours(runs), PAPER[tokenizer]
     rows = table1_rows(ours, paper, f"PixARMesh-{'EdgeRunner' if tokenizer == 'edgerunner' else 'BPT'}")
     reduced = cfg != EvalConfig()
-    notes = [f"Object level: {protocol_line(runs['object']['protocol'])}",
+    notes = ["Runs: " + "; ".join(f"{n}: {run_label(runs[n])}" for n in runs) + ".",
+             f"Object level: {protocol_line(runs['object']['protocol'])}",
              f"Scene level: {protocol_line(runs['scene']['protocol'])}"]
     if reduced:
         notes.append("A REDUCED protocol (not the paper's constants): the numbers are not comparable digit for digit.")

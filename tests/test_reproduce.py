@@ -50,6 +50,7 @@ def test_reproduce_table1_fills_every_row_names_gt_inputs_protocol_and_resumes(p
     assert m["runs"]["object"]["protocol"]["gt_source"] == str(ed)
     text = (out / "table1.md").read_text()
     assert "REDUCED protocol" in text and f"GT: the evaluation data {ed}" in text
+    assert "object: PixARMesh (aligned Depth Pro depth, GT masks, GT layout)" in text
     assert r"\begin{tabular}" in (out / "table1.tex").read_text()
     stamp = (out / "eval_scene" / "metrics.json").stat().st_mtime_ns
     again = reproduce_table1(str(tiny_run), str(processed_toy_world), str(ed), out, SMALL, max_new_tokens=30)

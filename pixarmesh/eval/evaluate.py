@@ -276,8 +276,8 @@ def evaluate_predictions(predictions: str | Path | PredictionSet | OfficialSet, 
     else:
         source = _PackedGT(reader)
     aligned = eval_data is not None or isinstance(preds, OfficialSet)
-    obj_uids, obj_subset = source.subset(split, "obj") if "object" in levels else ([], None)
-    scene_uids, scene_subset = source.subset(split, "scene") if "scene" in levels else ([], None)
+    obj_uids, obj_subset = source.subset(split, "obj") if "object" in levels else ([], "object level not scored")
+    scene_uids, scene_subset = source.subset(split, "scene") if "scene" in levels else ([], "scene level not scored")
     t0 = time.perf_counter()
     object_rows, scene_rows, failures, gt_missing = [], [], Counter(), Counter()
     small_masks = gt_total = gt_covered = 0
