@@ -6,10 +6,12 @@ and describes its mesh grammar. Special ids (`pad_id`, `bos_id`, `eos_id`, `sep_
 tokenizer's vocabulary; `pixarmesh.tokenizers.sequence` assembles `<bos> pose <sep> mesh <eos>`.
 
 Contract shared by all tokenizers:
-- `encode` quantizes, merges vertices that share a cell, drops degenerate and duplicate faces, and
-  raises `ValueError` (saying what is wrong) on NaN/inf coordinates, coordinates outside [-1, 1]
-  (beyond `UNIT_CUBE_TOLERANCE`: clamping them would change the shape; normalize the mesh first) or
-  face indices out of range (`check_unit_cube`);
+- `encode` quantizes, merges vertices that share a cell, drops degenerate and duplicate faces (the
+  reference-compatible modes follow their reference instead: BPT's `reference_compat` keeps duplicates,
+  as BPT's own serializer does; EdgeRunner's `order="meto"` takes the mesh as given, as `meto` does),
+  and raises `ValueError` (saying what is wrong) on NaN/inf coordinates, coordinates outside [-1, 1]
+  (beyond `UNIT_CUBE_TOLERANCE`: clamping them would change the shape; normalize the mesh first,
+  `check_unit_cube`) or face indices out of range;
 - `decode` never raises for any sequence: it returns the faces it could build, with valid vertex
   indices. Its input is read by `token_ids`: an integral number (3 or 3.0) is that id; anything else
   (3.3, NaN, inf, a string, an id beyond int64) is an invalid id, skipped like any id out of place;

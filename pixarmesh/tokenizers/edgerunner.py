@@ -38,7 +38,16 @@ fewer open sides (Warnsdorff's rule), then on a tie keeps turning one way (a spi
 along the boundary) or, at a split, takes the side whose boundary loop is shorter; the other side is
 restarted later as a new sub-mesh. Both handednesses are tried and the shorter stream is kept.
 Boundary, non-manifold and inconsistently oriented edges behave as borders, so every input face is
-emitted exactly once and keeps its orientation.
+emitted exactly once and keeps its orientation. This is `order="compact"`, the default.
+
+`order="meto"` emits instead exactly the stream of EdgeRunner's own tokenizer `meto`, on whose
+streams the released EdgeRunner weights were trained (`_edgerunner_meto`). The mesh is taken as given
+(vertices quantized one by one with meto's float32 rule, none merged, no face dropped, as meto does),
+faces are walked in meto's order with its gate, split and tie rules, and a face whose winding
+disagrees with the face it is entered from is flipped. The ids are the same (they are meto's model-level ids), and so is the
+decoder. Over the 37 reference meshes meto's streams are 1.4 % longer than compact's (up to 6 %:
+more sub-meshes); they are shorter on 4 of them, by up to 22 % where windings disagree (meto flips
+those faces, compact keeps them and ends its strips there).
 Decoding merges vertices by grid cell and never raises, whatever the integer sequence.
 """
 
@@ -46,8 +55,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from pixarmesh.geometry.mesh import quantize_mesh
-from pixarmesh.geometry.quantize import dequantize, quantize
+from pixarmesh.geometry.mesh import quantize_mesh, validate_mesh
+from pixarmesh.geometry.quantize import dequantize, quantize, quantize_float32
+from pixarmesh.tokenizers._edgerunner_meto import meto_tokens
 from pixarmesh.tokenizers._edgerunner_traversal import decode_faces, half_edge_neighbors, traverse
 from pixarmesh.tokenizers.base import MeshTokenizer, check_unit_cube, token_ids
 from pixarmesh.tokenizers.grammar import GrammarBuilder
@@ -66,16 +76,21 @@ class EdgeRunnerTokenizer(MeshTokenizer):
     coord_offset = 6
     pose_length = 24
 
-    def __init__(self, resolution: int = 512):
+    orders = ("compact", "meto")  # face traversals; see the module docstring
+
+    def __init__(self, resolution: int = 512, order: str = "compact"):
         resolution = int(resolution)
         if resolution < 2:
             raise ValueError(f"edgerunner resolution must be at least 2, got {resolution}")
+        if order not in self.orders:
+            raise ValueError(f"edgerunner order must be one of {', '.join(self.orders)}, got {order!r}")
         self.resolution = resolution
+        self.order = order
         self.sep_id = self.coord_offset + resolution
         self.vocab_size = self.sep_id + 1
 
     def settings(self) -> dict:
-        return {"resolution": self.resolution}
+        return {"resolution": self.resolution, "order": self.order}
 
     # --- mesh -------------------------------------------------------------------------------------
     def encode(self, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -83,7 +98,10 @@ class EdgeRunnerTokenizer(MeshTokenizer):
 
     def encode_with_stats(self, vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, int]:
         """(tokens (T,) int64, number of sub-meshes) of a mesh; see the module docstring."""
-        grid, tris = quantize_mesh(check_unit_cube(vertices), faces, self.resolution)  # (V, 3), (F, 3) int64
+        grid, tris = self.consumed_mesh(check_unit_cube(vertices), faces)  # (V, 3), (F, 3) int64
+        if self.order == "meto":
+            tokens = meto_tokens(grid, tris, self.coord_offset, self.l_id, self.r_id, self.bom_id)[0]
+            return tokens, int(np.count_nonzero(tokens == self.bom_id))
         if len(tris) == 0:
             return np.zeros(0, np.int64), 0
         nbr, nbr_edge = half_edge_neighbors(tris, len(grid))  # (F, 3) each
@@ -97,6 +115,17 @@ class EdgeRunnerTokenizer(MeshTokenizer):
             if best is None or submeshes < best_sub:
                 best, best_sub = tokens, submeshes
         return best, int(best_sub)
+
+    def consumed_mesh(self, vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(grid vertices (V', 3) int64, faces (F', 3) int64): the mesh `encode` serializes.
+
+        compact: `quantize_mesh` (cells merged, no degenerate or duplicate faces). meto: meto's own
+        quantizer on each vertex, the faces as given.
+        """
+        if self.order == "meto":
+            v, f = validate_mesh(vertices, faces)
+            return quantize_float32(v, self.resolution), f
+        return quantize_mesh(vertices, faces, self.resolution)
 
     def decode(self, tokens: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         toks = token_ids(tokens)
