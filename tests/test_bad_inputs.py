@@ -114,6 +114,11 @@ CASES = [
     ("config-show-typo", ["config", "show", TINY, "train.max_stepz=3"], "did you mean max_steps", None),
     ("model-info-bad-value", ["model", "info", TINY, "model.n_layer=0"], "model.n_layer must be >= 1", None),
     ("perceive-missing-folder", ["perceive", "{root}/nowhere", "--out", "{root}/q1"], "nowhere", "q1"),
+    ("reproduce-missing-eval-data", ["reproduce", "table1", "--checkpoint", "{root}/run", "--data", "{root}/world",
+                                     "--eval-data", "{root}/nowhere", "--out", "{root}/r1"], "nowhere", "r1"),
+    ("reproduce-zero-restarts", ["reproduce", "table1", "eval.restarts=0", "--checkpoint", "{root}/run", "--data",
+                                 "{root}/world", "--eval-data", "{root}/empty", "--out", "{root}/r2"],
+     "eval.restarts must be >= 1", "r2"),
 ]
 
 
