@@ -7,6 +7,7 @@ import math
 
 import cv2
 import numpy as np
+import pytest
 import trimesh
 
 from pixarmesh.geometry.camera import project_to_pixels
@@ -72,3 +73,24 @@ def test_export_without_objects(tmp_path):
     doc = export_reconstruction(tmp_path / "rec", _photo(), [])
     assert doc["scene"] is None and doc["objects"] == []
     assert not (tmp_path / "rec" / "scene.glb").exists() and (tmp_path / "rec" / "preview.png").is_file()
+
+
+def test_export_into_the_photos_folder_keeps_the_photo_and_replaces_only_its_own(tmp_path):
+    from pixarmesh.errors import OutputExistsError
+
+    folder = tmp_path / "holiday"
+    folder.mkdir()
+    (folder / "room.jpg").write_bytes(b"\xff\xd8 the user's photo")
+    (folder / "notes.txt").write_text("the user's own file")
+    mine = {p.name: p.read_bytes() for p in folder.iterdir()}
+    with pytest.raises(OutputExistsError, match="holiday is not empty"):
+        export_reconstruction(folder, _photo(), [])
+    assert {p.name: p.read_bytes() for p in folder.iterdir()} == mine
+    work = tmp_path / "work"
+    (work / "infer").mkdir(parents=True)
+    export_reconstruction(folder, _photo(), [], inference=work, overwrite=True)
+    assert all((folder / name).read_bytes() == data for name, data in mine.items())
+    assert (folder / "objects.json").is_file() and (folder / "inference" / "infer").is_dir() and not work.exists()
+    export_reconstruction(folder, _photo(), [])  # a rerun into its own outputs: no --overwrite needed
+    assert all((folder / name).read_bytes() == data for name, data in mine.items())
+    assert not (folder / "inference").exists()  # an output of the earlier run that this one did not write

@@ -107,20 +107,3 @@ def test_reconstruct_without_detections_writes_no_scene(tiny_model_dirs, tiny_ch
     assert any("no furniture instance" in w for w in doc["warnings"])
     assert not (tmp_path / "rec" / "scene.glb").exists() and (tmp_path / "rec" / "preview.png").is_file()
 
-
-@pytest.mark.slow
-def test_reconstruct_into_the_photos_folder_keeps_the_photo(tiny_model_dirs, tiny_checkpoint, tmp_path, capsys):
-    folder = tmp_path / "holiday"
-    folder.mkdir()
-    photo = folder / "room.jpg"
-    cv2.imwrite(str(photo), (np.random.default_rng(2).random((72, 96, 3)) * 255).astype(np.uint8))
-    (folder / "notes.txt").write_text("the user's own file")
-    mine = {p.name: p.read_bytes() for p in folder.iterdir()}
-    assert main(_args(tiny_model_dirs, photo, tiny_checkpoint, folder)) == 2
-    assert "holiday is not empty" in capsys.readouterr().err
-    assert {p.name: p.read_bytes() for p in folder.iterdir()} == mine
-    assert main([*_args(tiny_model_dirs, photo, tiny_checkpoint, folder), "--overwrite"]) == 0
-    assert all((folder / name).read_bytes() == data for name, data in mine.items())
-    assert (folder / "objects.json").is_file() and (folder / "inference").is_dir()
-    assert main(_args(tiny_model_dirs, photo, tiny_checkpoint, folder)) == 0  # its own outputs: no --overwrite needed
-    assert all((folder / name).read_bytes() == data for name, data in mine.items())
