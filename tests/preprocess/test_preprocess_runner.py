@@ -226,6 +226,7 @@ def test_nothing_to_preprocess_and_an_unwritable_output_fail_before_any_work(tmp
     assert err.count("\n") == 1 and f"{tmp_path / 'file' / 'out'}: output folder cannot be written" in err
 
 
+@pytest.mark.skipif(not Path("/proc/self").is_dir() or shutil.which("pgrep") is None, reason="needs /proc and pgrep")
 def test_workers_exit_when_the_run_is_killed(tmp_path):
     """kill -9 of `preprocess` must not leave its pool's workers alive and idle."""
     import signal
