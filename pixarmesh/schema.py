@@ -105,6 +105,23 @@ class ModelConfig:
     context_heads: int = param(4, "attention heads of the context aggregator (on latent_dim channels)")
     face_count_dropout: float = param(0.1, "prefix only: training probability of replacing the face count by 0 = unknown")
     coordinate_init: bool = param(False, "start coordinate tokens' embedding and output rows from sine codes of their positions (helps short CPU runs; the paper: off)")
+    # Architecture switches of the official checkpoints (defaults: this project's own design;
+    # configs/models/edgerunner.yaml sets the released EdgeRunner model's values).
+    norm_position: Literal["pre", "post"] = param("pre", "decoder LayerNorm placement: pre (x + f(LN x)) or post (LN(x + f(x)), OPT do_layer_norm_before=false)")
+    final_norm: bool = param(True, "a LayerNorm after the last decoder block (OPT post-LN has none)")
+    activation: Literal["gelu", "relu"] = param("gelu", "decoder feed-forward nonlinearity (OPT activation_function; the gate of a GEGLU)")
+    vocab_pad_multiple: int = param(1, "decoder embedding and output rows padded up to a multiple of this (official: 64, 519 -> 576); padding ids are never generated under the grammar")
+    cond_norm: bool = param(False, "a LayerNorm after the decoder's condition projection (official projector: LN(Linear(64 -> width)))")
+    face_buckets: list[int] = param([], "prefix only: upper bounds of the face-count buckets (official [1000, 2000, 4000, 8000]: 0 unknown, 1: 1-1000, ..., 5: > 8000); empty: one row per count up to max_faces")
+    face_rows: int = param(0, "rows of the bucketed face-count table (official 10, rows past the last bucket unused); 0: len(face_buckets) + 2")
+    encoder_kv_norm: bool = param(True, "a LayerNorm on the point features inside the encoder's cross-attention, after the input LayerNorm (official: none)")
+    encoder_out_norm: bool = param(True, "a LayerNorm before the encoder's output Linear (official EdgeRunner: none)")
+    context_norm: bool = param(True, "LayerNorms on the context aggregator's queries and keys/values (official: none, z + MHA(z, s, s))")
+    image_pad: Literal["bottom_right", "center"] = param("bottom_right", "how images are padded to a multiple of 28 before DINOv2 (official: center, left = floor(pad / 2))")
+    grid_padding: Literal["border", "zeros"] = param("border", "grid_sample padding_mode of the image-feature lookup (official: zeros)")
+    uv_frame: Literal["padded", "official_inference"] = param("padded", "inference uv: on the padded image, or the released inference's (pixel + 0.5) / unpadded size (what its numbers were produced with)")
+    decode_constraint: Literal["grammar", "official"] = param("grammar", "inference decoding: the tokenizer's grammar, or the released EdgeRunner's (unconstrained 25-token layout, then its counter constraint on the mesh)")
+    mesh_cleanup: Literal["grid", "official"] = param("grid", "decoded-mesh clean-up: the tokenizer's grid-cell merge, or the released one's (merge equal vertices, drop duplicate faces, consistent winding)")
 
     def validate(self) -> None:
         for name in ("encoder_width", "n_embd"):
@@ -115,6 +132,12 @@ class ModelConfig:
             raise ValueError(f"latent_dim={self.latent_dim} is not divisible by context_heads ({self.context_heads})")
         if not 0 <= self.face_count_dropout <= 1:
             raise ValueError(f"face_count_dropout must be in [0, 1], got {self.face_count_dropout}")
+        if self.vocab_pad_multiple < 1:
+            raise ValueError(f"vocab_pad_multiple must be >= 1, got {self.vocab_pad_multiple}")
+        if any(b <= a for a, b in zip(self.face_buckets, self.face_buckets[1:], strict=False)) or any(b < 1 for b in self.face_buckets):
+            raise ValueError(f"face_buckets must be positive and increasing, got {self.face_buckets}")
+        if self.face_rows and self.face_rows < len(self.face_buckets) + 2:
+            raise ValueError(f"face_rows {self.face_rows} < len(face_buckets) + 2 = {len(self.face_buckets) + 2}")
 
 
 @dataclass

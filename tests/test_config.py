@@ -259,13 +259,14 @@ def test_front3d_configs_fit_the_activation_budget(path):
 def test_saved_bytes_per_token_match_the_measurement(conditioning, mlp):
     import torch
 
-    from pixarmesh.models.decoder import Block, DecoderSpec
+    from pixarmesh.models.decoder import Block
+    from pixarmesh.schema import ModelConfig
 
     d = 128
-    spec = DecoderSpec(vocab_size=16, n_layer=1, n_embd=d, n_head=4, max_seq_len=512, cond_dim=8, num_cond=16,
-                       conditioning=conditioning, mlp=mlp)
+    cfg = ModelConfig(n_layer=1, n_embd=d, n_head=4, max_seq_len=512, latent_dim=8, num_latents=16,
+                      conditioning=conditioning, mlp=mlp)
     torch.manual_seed(0)
-    block = Block(spec)
+    block = Block(cfg)
     ctx = torch.randn(1, 16, d) if conditioning == "cross_attention" else None
 
     def saved_bytes(t: int) -> int:

@@ -11,23 +11,9 @@ from __future__ import annotations
 from pathlib import Path
 
 from pixarmesh.config import load_config
+from pixarmesh.models.weights import RUN_CONFIG, find_run_config
 
-__all__ = ["find_run_config", "load_inference_model", "inference_config", "write_run_report"]
-
-RUN_CONFIG = "config.yaml"
-
-
-def find_run_config(checkpoint: str | Path) -> Path:
-    """The `config.yaml` of the run a checkpoint belongs to, or FileNotFoundError naming where it looked."""
-    from pixarmesh.train.checkpoint import resolve_weights_path
-
-    p = Path(checkpoint)
-    weights = resolve_weights_path(p)
-    candidates = ([p] if p.is_dir() else []) + [weights.parent, weights.parent.parent, weights.parent.parent.parent]
-    for c in candidates:
-        if (c / RUN_CONFIG).is_file():
-            return c / RUN_CONFIG
-    raise FileNotFoundError(f"{checkpoint}: no {RUN_CONFIG} in {', '.join(str(c) for c in candidates)}")
+__all__ = ["find_run_config", "load_inference_model", "inference_config", "write_run_report", "RUN_CONFIG"]
 
 
 def write_run_report(checkpoint: str | Path, name: str, result: dict, out: str | Path | None = None) -> Path:

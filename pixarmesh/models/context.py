@@ -1,7 +1,8 @@
 """Scene context aggregation: each object's latents attend to its scene's latents, with a residual.
 
-z_agg = z_obj + MHA(q = LN(z_obj), k = v = LN(z_scene)), on the latent channels. Objects of one image
-share that image's scene latents (chosen by `image_index`).
+z_agg = z_obj + MHA(q = LN(z_obj), k = v = LN(z_scene)), on the latent channels; with
+`model.context_norm` off (the released EdgeRunner) z_agg = z_obj + MHA(z_obj, z_scene, z_scene).
+Objects of one image share that image's scene latents (chosen by `image_index`).
 """
 
 from __future__ import annotations
@@ -13,15 +14,20 @@ __all__ = ["ContextAggregator"]
 
 
 class ContextAggregator(nn.Module):
-    def __init__(self, dim: int, heads: int):
+    def __init__(self, cfg):
+        """`cfg`: the ``model`` config section (`latent_dim`, `context_heads`, `context_norm`)."""
         super().__init__()
+        dim, heads = cfg.latent_dim, cfg.context_heads
         if dim % heads:
             raise ValueError(f"latent_dim {dim} is not divisible by context_heads {heads}")
-        self.ln_q = nn.LayerNorm(dim)
-        self.ln_kv = nn.LayerNorm(dim)
+        self.ln_q = nn.LayerNorm(dim) if cfg.context_norm else None
+        self.ln_kv = nn.LayerNorm(dim) if cfg.context_norm else None
         self.attn = nn.MultiheadAttention(dim, heads, batch_first=True)
 
     def forward(self, z_obj: torch.Tensor, z_scene: torch.Tensor, image_index: torch.Tensor) -> torch.Tensor:
         """`z_obj` (B, L, D), `z_scene` (I, L_s, D), `image_index` (B,) -> (B, L, D)."""
-        kv = self.ln_kv(z_scene)[image_index]  # (B, L_s, D)
-        return z_obj + self.attn(self.ln_q(z_obj), kv, kv, need_weights=False)[0]
+        q, kv = z_obj, z_scene
+        if self.ln_q is not None:
+            q, kv = self.ln_q(q), self.ln_kv(kv)
+        kv = kv[image_index]  # (B, L_s, D)
+        return z_obj + self.attn(q, kv, kv, need_weights=False)[0]

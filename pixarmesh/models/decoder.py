@@ -9,10 +9,22 @@ aggregated point latents, (B, L, latent_dim)):
 - ``cross_attention`` (BPT variant): the latents are projected to the decoder width and every block
   cross-attends to them; the token sequence itself starts at ``<bos>``.
 
-Face-count conditioning (prefix variant only): index 0 means "unknown", index n (1..max_faces) a
-target of n faces (larger counts clamp to max_faces). At inference the face count is unknown, so 0
-is used; training drops the true count to 0 with probability ``face_count_dropout`` so the model
-learns that case (the collate function sends 0 already in stage 1).
+The decoder takes the ``model`` config section itself (`ModelConfig`) and the tokenizer's vocabulary
+size. Its switches cover both this project's design and the released EdgeRunner (HF OPT):
+
+- ``norm_position``: ``pre`` (x + f(LN x), GPT-2) or ``post`` (LN(x + f(x)), OPT with
+  ``do_layer_norm_before=False``); ``final_norm``: a LayerNorm after the last block or none;
+- ``activation``: GELU or ReLU in the feed-forward;
+- ``vocab_pad_multiple``: embedding and output rows padded to a multiple (576 for 519 ids); the
+  logits cover every row, generation masks the padding ids;
+- ``cond_norm``: LN(Linear(latent_dim -> width)) as the condition projection.
+
+Face-count conditioning (prefix variant only): index 0 means "unknown". Without ``face_buckets``,
+index n (1..max_faces) is a target of n faces (larger counts clamp to max_faces); with them, a count
+n > 0 goes to bucket 1 + #{bounds < n} (the official table: 1: 1-1000, ..., 5: > 8000). At
+inference the face count is unknown, so 0 is used; training drops the true count to 0 with
+probability ``face_count_dropout`` so the model learns that case (the collate function sends 0
+already in stage 1).
 
 ``forward(tokens, cond, targets=None, types=None, num_faces=None, mesh_head=0)`` returns
 ``(logits, loss)``: logits (B, T, V) for the token positions only; loss is a dict with the mean
@@ -30,7 +42,6 @@ under bf16 autocast) and grows on demand, so its memory follows the tokens actua
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -41,29 +52,12 @@ from torch import nn
 from pixarmesh.models.coordinate_codes import coordinate_codes
 from pixarmesh.tokenizers.sequence import MESH_SEGMENT, POSE_SEGMENT
 
-__all__ = ["DecoderSpec", "Decoder", "KVCache", "segment_losses"]
+__all__ = ["Decoder", "KVCache", "segment_losses", "padded_vocab"]
 
 
-@dataclass
-class DecoderSpec:
-    vocab_size: int
-    n_layer: int
-    n_embd: int
-    n_head: int
-    max_seq_len: int  # longest token sequence (without the prefix)
-    cond_dim: int  # channels of the condition latents
-    num_cond: int  # number of condition latents L
-    conditioning: str = "prefix"  # "prefix" or "cross_attention"
-    mlp: str = "gelu"  # "gelu" (4x MLP) or "geglu"
-    mlp_ratio: float = 4.0
-    max_faces: int = 4000
-    face_count_dropout: float = 0.0
-    dropout: float = 0.0
-    pad_id: int = 0
-
-    @property
-    def prefix_len(self) -> int:
-        return self.num_cond + 1 if self.conditioning == "prefix" else 0
+def padded_vocab(vocab_size: int, multiple: int) -> int:
+    """Rows of the embedding and output tables: `vocab_size` rounded up to a multiple of `multiple`."""
+    return -(-vocab_size // multiple) * multiple
 
 
 class KVCache:
@@ -194,10 +188,13 @@ class CrossAttention(nn.Module):
 
 
 class MLP(nn.Module):
-    def __init__(self, d: int, kind: str, ratio: float, dropout: float):
+    """fc -> activation -> proj; gated (``geglu``: value half times act(gate half)) or plain."""
+
+    def __init__(self, d: int, kind: str, activation: str, ratio: float, dropout: float):
         super().__init__()
         hidden = int(round(d * ratio))
         self.glu = kind == "geglu"
+        self.act = F.relu if activation == "relu" else F.gelu
         self.fc = nn.Linear(d, 2 * hidden if self.glu else hidden)
         self.proj = nn.Linear(hidden, d)
         self.drop = nn.Dropout(dropout)
@@ -206,27 +203,36 @@ class MLP(nn.Module):
         h = self.fc(x)
         if self.glu:
             a, g = h.chunk(2, dim=-1)
-            h = a * F.gelu(g)
+            h = a * self.act(g)
         else:
-            h = F.gelu(h)
+            h = self.act(h)
         return self.drop(self.proj(h))
 
 
 class Block(nn.Module):
-    def __init__(self, spec: DecoderSpec):
+    """Self-attention [, cross-attention], feed-forward; each sublayer a residual with its LayerNorm
+    before the sublayer (pre-LN) or after the residual sum (post-LN, OPT's do_layer_norm_before=False)."""
+
+    def __init__(self, cfg):
         super().__init__()
-        d = spec.n_embd
+        d = cfg.n_embd
+        self.post = cfg.norm_position == "post"
         self.ln_1 = nn.LayerNorm(d)
-        self.attn = SelfAttention(d, spec.n_head, spec.dropout)
+        self.attn = SelfAttention(d, cfg.n_head, cfg.dropout)
         self.cross = None
-        if spec.conditioning == "cross_attention":
+        if cfg.conditioning == "cross_attention":
             self.ln_c = nn.LayerNorm(d)
-            self.cross = CrossAttention(d, spec.n_head, spec.dropout)
+            self.cross = CrossAttention(d, cfg.n_head, cfg.dropout)
         self.ln_2 = nn.LayerNorm(d)
-        self.mlp = MLP(d, spec.mlp, spec.mlp_ratio, spec.dropout)
-        self.drop = nn.Dropout(spec.dropout)
+        self.mlp = MLP(d, cfg.mlp, cfg.activation, cfg.mlp_ratio, cfg.dropout)
+        self.drop = nn.Dropout(cfg.dropout)
 
     def forward(self, x, cond=None, cache=None, layer=0):
+        if self.post:
+            x = self.ln_1(x + self.drop(self.attn(x, cache, layer)))
+            if self.cross is not None:
+                x = self.ln_c(x + self.drop(self.cross(x, cond, cache, layer)))
+            return self.ln_2(x + self.mlp(x))
         x = x + self.drop(self.attn(self.ln_1(x), cache, layer))
         if self.cross is not None:
             x = x + self.drop(self.cross(self.ln_c(x), cond, cache, layer))
@@ -273,25 +279,33 @@ def segment_losses(logits: torch.Tensor, targets: torch.Tensor, types: torch.Ten
 class Decoder(nn.Module):
     """GPT-style decoder over object token sequences, conditioned on point latents (see module doc)."""
 
-    def __init__(self, spec: DecoderSpec):
+    def __init__(self, cfg, vocab_size: int):
+        """`cfg`: the ``model`` config section (`ModelConfig`); `vocab_size`: the tokenizer's ids."""
         super().__init__()
-        if spec.conditioning not in ("prefix", "cross_attention"):
-            raise ValueError(f"conditioning must be 'prefix' or 'cross_attention', got {spec.conditioning!r}")
-        self.spec = spec
+        if cfg.conditioning not in ("prefix", "cross_attention"):
+            raise ValueError(f"conditioning must be 'prefix' or 'cross_attention', got {cfg.conditioning!r}")
+        self.cfg = cfg
+        self.vocab_size = vocab_size  # real ids; rows past them are padding (vocab_pad_multiple)
+        self.prefix_len = cfg.num_latents + 1 if cfg.conditioning == "prefix" else 0
         self.gradient_checkpointing = False  # set by the trainer (train.grad_checkpointing)
-        d = spec.n_embd
-        self.wte = nn.Embedding(spec.vocab_size, d)
-        self.wpe = nn.Embedding(spec.prefix_len + spec.max_seq_len, d)
-        self.cond_proj = nn.Linear(spec.cond_dim, d)
-        self.face_emb = nn.Embedding(spec.max_faces + 1, d) if spec.conditioning == "prefix" else None
-        self.drop = nn.Dropout(spec.dropout)
-        self.blocks = nn.ModuleList(Block(spec) for _ in range(spec.n_layer))
-        self.ln_f = nn.LayerNorm(d)
-        self.lm_head = nn.Linear(d, spec.vocab_size, bias=False)
+        d, rows = cfg.n_embd, padded_vocab(vocab_size, cfg.vocab_pad_multiple)
+        self.wte = nn.Embedding(rows, d)
+        self.wpe = nn.Embedding(self.prefix_len + cfg.max_seq_len, d)
+        self.cond_proj = nn.Linear(cfg.latent_dim, d)
+        self.cond_norm = nn.LayerNorm(d) if cfg.cond_norm else None
+        self.face_emb = None
+        if cfg.conditioning == "prefix":
+            faces = (cfg.face_rows or len(cfg.face_buckets) + 2) if cfg.face_buckets else cfg.max_faces + 1
+            self.face_emb = nn.Embedding(faces, d)
+        self.register_buffer("face_bounds", torch.tensor(cfg.face_buckets, dtype=torch.long), persistent=False)
+        self.drop = nn.Dropout(cfg.dropout)
+        self.blocks = nn.ModuleList(Block(cfg) for _ in range(cfg.n_layer))
+        self.ln_f = nn.LayerNorm(d) if cfg.final_norm else None
+        self.lm_head = nn.Linear(d, rows, bias=False)
         self.apply(self._init_weights)
         for name, p in self.named_parameters():  # GPT-2: scale residual projections by depth
             if name.endswith("proj.weight") and "cond_proj" not in name:
-                nn.init.normal_(p, mean=0.0, std=0.02 / math.sqrt(2 * spec.n_layer))
+                nn.init.normal_(p, mean=0.0, std=0.02 / math.sqrt(2 * cfg.n_layer))
 
     @staticmethod
     def _init_weights(m: nn.Module) -> None:
@@ -308,13 +322,13 @@ class Decoder(nn.Module):
 
         `groups`: the tokenizer's `coordinate_groups()`, [(ids (n,), values (n, k) in [-1, 1])].
         """
-        d = self.spec.n_embd
+        d = self.cfg.n_embd
         for ids, values in groups:
             ids = torch.as_tensor(np.asarray(ids), dtype=torch.long)
             values = np.asarray(values, dtype=np.float64)
-            if ids.ndim != 1 or values.shape[0] != ids.shape[0] or int(ids.max()) >= self.spec.vocab_size:
+            if ids.ndim != 1 or values.shape[0] != ids.shape[0] or int(ids.max()) >= self.vocab_size:
                 raise ValueError(f"coordinate group of {ids.shape[0]} ids does not fit {values.shape[0]} values "
-                                 f"or the vocabulary of {self.spec.vocab_size}")
+                                 f"or the vocabulary of {self.vocab_size}")
             bins = max(len(np.unique(values[:, a])) for a in range(values.shape[1]))
             code = coordinate_codes(torch.from_numpy(values), d, bins).to(self.wte.weight)  # (n, d)
             self.wte.weight[ids] = code
@@ -322,14 +336,24 @@ class Decoder(nn.Module):
 
     # --- condition -------------------------------------------------------------------------------
     def face_index(self, num_faces: torch.Tensor | None, batch: int, device) -> torch.Tensor:
-        """(B,) embedding index: 0 = unknown, else min(num_faces, max_faces); dropout to 0 in training."""
+        """(B,) embedding index: 0 = unknown, else the count's bucket (or min(count, max_faces)
+        without buckets); dropout to 0 in training."""
         if num_faces is None:
             return torch.zeros(batch, dtype=torch.long, device=device)
-        idx = num_faces.long().clamp(0, self.spec.max_faces)
-        if self.training and self.spec.face_count_dropout > 0:
-            drop = torch.rand(idx.shape, device=idx.device) < self.spec.face_count_dropout
+        n = num_faces.long()
+        if self.face_bounds.numel():
+            idx = torch.where(n > 0, 1 + torch.bucketize(n, self.face_bounds.to(n.device)), 0)
+        else:
+            idx = n.clamp(0, self.cfg.max_faces)
+        if self.training and self.cfg.face_count_dropout > 0:
+            drop = torch.rand(idx.shape, device=idx.device) < self.cfg.face_count_dropout
             idx = idx.masked_fill(drop, 0)
         return idx
+
+    def project_condition(self, cond: torch.Tensor) -> torch.Tensor:
+        """Latents (B, L, latent_dim) -> decoder width (B, L, C): Linear [+ LayerNorm]."""
+        z = self.cond_proj(cond)
+        return self.cond_norm(z) if self.cond_norm is not None else z
 
     def _embed(self, tokens: torch.Tensor, cond: torch.Tensor, num_faces, start: int,
                with_prefix: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
@@ -337,17 +361,17 @@ class Decoder(nn.Module):
         b, t = tokens.shape
         x = self.wte(tokens)  # (B, T, C)
         ctx = None
-        if self.spec.conditioning == "prefix":
+        if self.cfg.conditioning == "prefix":
             if with_prefix:
-                z = self.cond_proj(cond)  # (B, L, C)
+                z = self.project_condition(cond)  # (B, L, C)
                 face = self.face_emb(self.face_index(num_faces, b, tokens.device))[:, None]  # (B, 1, C)
                 x = torch.cat([z, face, x], dim=1)
         else:
-            ctx = self.cond_proj(cond) if cond is not None else None  # (B, L, C)
+            ctx = self.project_condition(cond) if cond is not None else None  # (B, L, C)
         n = x.shape[1]
         if start + n > self.wpe.num_embeddings:
-            raise ValueError(f"sequence of {start + n - self.spec.prefix_len} tokens exceeds max_seq_len "
-                             f"{self.spec.max_seq_len}")
+            raise ValueError(f"sequence of {start + n - self.prefix_len} tokens exceeds max_seq_len "
+                             f"{self.cfg.max_seq_len}")
         pos = torch.arange(start, start + n, device=tokens.device)
         return self.drop(x + self.wpe(pos)), ctx
 
@@ -358,19 +382,22 @@ class Decoder(nn.Module):
                 x = torch.utils.checkpoint.checkpoint(block, x, ctx, None, i, use_reentrant=False)
             else:
                 x = block(x, ctx, cache, i)
-        return self.ln_f(x)
+        return self.ln_f(x) if self.ln_f is not None else x
 
     # --- training / scoring ----------------------------------------------------------------------
     def forward(self, tokens: torch.Tensor, cond: torch.Tensor, targets: torch.Tensor | None = None,
                 types: torch.Tensor | None = None, num_faces: torch.Tensor | None = None, mesh_head: int = 0):
-        """`tokens` (B, T) int64, `cond` (B, L, cond_dim) -> (logits (B, T, V), loss dict or None).
+        """`tokens` (B, T) int64, `cond` (B, L, latent_dim) -> (logits (B, T, rows), loss dict or None).
+
+        `cond` is the aggregated latents; the decoder applies its own projection and face-count row
+        (row 0 = unknown when `num_faces` is None). The logits cover the padded rows too.
 
         With `targets` (B, T) and their `types` (B, T) the loss dict is computed (see
         `segment_losses`, which also takes `mesh_head`); for next-token training pass
         ``targets = tokens[:, 1:]``-style shifted tensors (``PixARMesh.forward`` does this).
         """
         x, ctx = self._embed(tokens, cond, num_faces, 0, with_prefix=True)
-        h = self._run(x, ctx)[:, self.spec.prefix_len:]  # (B, T, C) token positions only
+        h = self._run(x, ctx)[:, self.prefix_len:]  # (B, T, C) token positions only
         logits = self.lm_head(h)  # (B, T, V)
         if targets is None:
             return logits, None
@@ -381,7 +408,7 @@ class Decoder(nn.Module):
     # --- incremental decoding --------------------------------------------------------------------
     def new_cache(self, capacity_tokens: int, chunk: int = 256) -> KVCache:
         """An empty cache for up to `capacity_tokens` tokens after the prefix, grown `chunk` positions past the first write."""
-        return KVCache(self.spec.n_layer, self.spec.prefix_len + capacity_tokens, chunk)
+        return KVCache(self.cfg.n_layer, self.prefix_len + capacity_tokens, chunk)
 
     def prefill(self, tokens: torch.Tensor, cond: torch.Tensor, capacity_tokens: int,
                 num_faces: torch.Tensor | None = None, chunk: int = 256) -> tuple[torch.Tensor, KVCache]:

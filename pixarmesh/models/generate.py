@@ -85,8 +85,8 @@ def generate_tokens(decoder: Decoder, cond: torch.Tensor, bos_id: int, grammar=N
     s = sampling or SamplingConfig()
     if s.sync_every < 1:
         raise ValueError(f"sync_every must be >= 1, got {s.sync_every}")
-    if not 1 <= s.max_new_tokens <= decoder.spec.max_seq_len:
-        raise ValueError(f"max_new_tokens must be in [1, max_seq_len={decoder.spec.max_seq_len}], "
+    if not 1 <= s.max_new_tokens <= decoder.cfg.max_seq_len:
+        raise ValueError(f"max_new_tokens must be in [1, max_seq_len={decoder.cfg.max_seq_len}], "
                          f"got {s.max_new_tokens}")
     device = cond.device
     b = cond.shape[0]

@@ -11,9 +11,11 @@ Where the weights come from (`ModelConfig.image_encoder`):
   hidden size = `image_channels`, 2 layers, 2 heads, patch 14, 4 registers; keys override any
   `Dinov2WithRegistersConfig` field, e.g. ``random:num_hidden_layers=1``.
 
-Input: (I, 3, H, W) RGB in [0, 1]. The encoder normalizes with the ImageNet mean/std, pads
-bottom/right with zeros (after normalization, i.e. the mean colour) to a multiple of 28, and returns
-the patch feature map (I, C, H_pad / 14, W_pad / 14).
+Input: (I, 3, H, W) RGB in [0, 1]. The encoder normalizes with the ImageNet mean/std, pads with
+zeros (after normalization, i.e. the mean colour) to a multiple of 28, and returns the patch feature
+map (I, C, H_pad / 14, W_pad / 14). Padding goes bottom/right, or (``pad="center"``, the released
+model's DPT image processor) split with floor(pad / 2) on the top/left; `pad_offset` gives the
+shift the uv of a pixel takes with it.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-__all__ = ["ImageEncoder", "dinov2_config", "PAD_MULTIPLE", "KNOWN_CONFIGS"]
+__all__ = ["ImageEncoder", "dinov2_config", "pad_offset", "PAD_MULTIPLE", "KNOWN_CONFIGS"]
 
 PAD_MULTIPLE = 28
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -66,11 +68,22 @@ def dinov2_config(spec: str, channels: int):
     return None
 
 
+def pad_offset(height: int, width: int, pad: str, multiple: int = PAD_MULTIPLE) -> tuple[int, int]:
+    """(top, left) zero rows/columns before the image when padding to a multiple of `multiple`."""
+    if pad not in ("bottom_right", "center"):
+        raise ValueError(f"image pad must be 'bottom_right' or 'center', got {pad!r}")
+    if pad == "bottom_right":
+        return 0, 0
+    return (-height % multiple) // 2, (-width % multiple) // 2
+
+
 class ImageEncoder(nn.Module):
     """Frozen DINOv2-reg: (I, 3, H, W) in [0, 1] -> (I, C, ceil(H/28)*2, ceil(W/28)*2)."""
 
-    def __init__(self, spec: str, channels: int, pretrained: bool = True):
+    def __init__(self, spec: str, channels: int, pretrained: bool = True, pad: str = "bottom_right"):
         super().__init__()
+        pad_offset(0, 0, pad)  # checks the name
+        self.pad = pad
         from transformers import Dinov2WithRegistersModel
 
         cfg = dinov2_config(spec, channels)
@@ -121,7 +134,8 @@ class ImageEncoder(nn.Module):
         x = (images.to(self.mean.dtype) - self.mean) / self.std
         hp = math.ceil(h / PAD_MULTIPLE) * PAD_MULTIPLE
         wp = math.ceil(w / PAD_MULTIPLE) * PAD_MULTIPLE
-        x = F.pad(x, (0, wp - w, 0, hp - h))  # bottom/right
+        top, left = pad_offset(h, w, self.pad)
+        x = F.pad(x, (left, wp - w - left, top, hp - h - top))
         x = x.to(next(self.model.parameters()).dtype)
         out = self.model(pixel_values=x).last_hidden_state  # (I, 1 + R + h*w, C)
         gh, gw = hp // self.patch, wp // self.patch

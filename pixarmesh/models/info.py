@@ -27,7 +27,7 @@ def model_info(cfg) -> dict:
         "context_aggregator": count_parameters(model.context),
         "decoder_embeddings": embeddings,
         "decoder_blocks": count_parameters(dec.blocks),
-        "decoder_head": count_parameters(dec.ln_f) + count_parameters(dec.lm_head),
+        "decoder_head": count_parameters(dec.ln_f) + count_parameters(dec.lm_head) + count_parameters(dec.cond_norm),
         "image_encoder_frozen": count_parameters(model.image_encoder),
     }
     trainable = sum(p.numel() for p in model.parameters() if p.requires_grad)
@@ -37,6 +37,6 @@ def model_info(cfg) -> dict:
         "trainable": trainable,
         "frozen": frozen,
         "breakdown": breakdown,
-        "vocab_size": dec.spec.vocab_size,
-        "prefix_tokens": dec.spec.prefix_len,
+        "vocab_size": dec.vocab_size,
+        "prefix_tokens": dec.prefix_len,
     }

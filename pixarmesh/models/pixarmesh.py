@@ -15,7 +15,7 @@ import torch
 from torch import nn
 
 from pixarmesh.models.context import ContextAggregator
-from pixarmesh.models.decoder import Decoder, DecoderSpec
+from pixarmesh.models.decoder import Decoder
 from pixarmesh.models.image_encoder import ImageEncoder
 from pixarmesh.models.point_encoder import PointEncoder
 
@@ -31,18 +31,12 @@ class PixARMesh(nn.Module):
         self.point_normals = point_normals
         img = None
         if m.image_features:
-            img = ImageEncoder(m.image_encoder, m.image_channels, pretrained=pretrained_image_encoder)
+            img = ImageEncoder(m.image_encoder, m.image_channels, pretrained=pretrained_image_encoder,
+                               pad=m.image_pad)
         object.__setattr__(self, "image_encoder", img)  # outside the module tree: frozen, never saved
-        self.point_encoder = PointEncoder(
-            m.encoder_width, m.encoder_heads, m.num_latents, m.latent_dim, m.fourier_frequencies,
-            m.encoder_self_layers, normals=point_normals,
-            image_channels=m.image_channels if m.image_features else None, ff_ratio=m.encoder_ff_ratio)
-        self.context = ContextAggregator(m.latent_dim, m.context_heads) if m.context_aggregation else None
-        self.decoder = Decoder(DecoderSpec(
-            vocab_size=vocab_size, n_layer=m.n_layer, n_embd=m.n_embd, n_head=m.n_head,
-            max_seq_len=m.max_seq_len, cond_dim=m.latent_dim, num_cond=m.num_latents,
-            conditioning=m.conditioning, mlp=m.mlp, mlp_ratio=m.mlp_ratio, max_faces=m.max_faces,
-            face_count_dropout=m.face_count_dropout, dropout=m.dropout, pad_id=pad_id))
+        self.point_encoder = PointEncoder(m, normals=point_normals)
+        self.context = ContextAggregator(m) if m.context_aggregation else None
+        self.decoder = Decoder(m, vocab_size)
         if m.coordinate_init:
             if coordinate_groups is None:
                 raise ValueError("model.coordinate_init needs the tokenizer's coordinate_groups()")

@@ -3,12 +3,16 @@
 Per point: Fourier features of xyz (F frequencies 2^k * pi per axis, sin and cos, plus xyz itself:
 3 + 6F = 51 dims for F = 8), plus the normal when the data has normals, -> Linear(width). With
 `image_features`, the DINOv2 feature map is sampled bilinearly at the point's pixel
-(`grid_sample(align_corners=False)` on the padded image's normalized uv) and added through a learned
-Linear(C_img -> width). Then LayerNorm.
+(`grid_sample(align_corners=False)` on the padded image's normalized uv, outside the map: the border
+value or zeros, `model.grid_padding`) and added through a learned Linear(C_img -> width). Then
+LayerNorm.
 
 Learned queries (num_latents, width) read the point features through one cross-attention block with
 a GEGLU feed-forward, optional self-attention layers follow (0 EdgeRunner, 8 BPT), and a final
-LayerNorm + Linear(width -> latent_dim) gives the latent code (B, num_latents, latent_dim).
+[LayerNorm +] Linear(width -> latent_dim) gives the latent code (B, num_latents, latent_dim).
+The encoder takes the ``model`` config section; `model.encoder_kv_norm` and `model.encoder_out_norm`
+drop the cross-attention's LayerNorm on the points and the output LayerNorm (the released
+EdgeRunner encoder has neither: one LayerNorm on the point features in all).
 """
 
 from __future__ import annotations
@@ -35,11 +39,12 @@ class FourierEmbedding(nn.Module):
         return torch.cat([xyz, ang.sin(), ang.cos()], dim=-1)
 
 
-def sample_image_features(feat: torch.Tensor, image_index: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
+def sample_image_features(feat: torch.Tensor, image_index: torch.Tensor, uv: torch.Tensor,
+                          padding: str = "border") -> torch.Tensor:
     """Bilinear features (B, N, C) at `uv` (B, N, 2) in [-1, 1] from `feat` (I, C, h, w) of each row's image."""
     grid = uv[:, :, None, :].to(feat.dtype)  # (B, N, 1, 2)
     rows = feat[image_index]  # (B, C, h, w)
-    out = F.grid_sample(rows, grid, mode="bilinear", padding_mode="border", align_corners=False)  # (B, C, N, 1)
+    out = F.grid_sample(rows, grid, mode="bilinear", padding_mode=padding, align_corners=False)  # (B, C, N, 1)
     return out[..., 0].transpose(1, 2)  # (B, N, C)
 
 
@@ -60,37 +65,42 @@ class GEGLU(nn.Module):
 class AttentionBlock(nn.Module):
     """Pre-LN (cross- or self-) attention + GEGLU: x = x + attn(LN x, LN kv); x = x + ff(LN x)."""
 
-    def __init__(self, d: int, heads: int, ff_ratio: float, cross: bool):
+    def __init__(self, d: int, heads: int, ff_ratio: float, cross: bool, kv_norm: bool = True):
         super().__init__()
         self.cross = cross
         self.ln_q = nn.LayerNorm(d)
-        self.ln_kv = nn.LayerNorm(d) if cross else None
+        self.ln_kv = nn.LayerNorm(d) if cross and kv_norm else None
         self.attn = nn.MultiheadAttention(d, heads, batch_first=True)
         self.ln_ff = nn.LayerNorm(d)
         self.ff = GEGLU(d, ff_ratio)
 
     def forward(self, x: torch.Tensor, kv: torch.Tensor | None = None) -> torch.Tensor:
         q = self.ln_q(x)
-        kv = self.ln_kv(kv) if self.cross else q
+        if not self.cross:
+            kv = q
+        elif self.ln_kv is not None:
+            kv = self.ln_kv(kv)
         x = x + self.attn(q, kv, kv, need_weights=False)[0]
         return x + self.ff(self.ln_ff(x))
 
 
 class PointEncoder(nn.Module):
-    def __init__(self, width: int, heads: int, num_latents: int, latent_dim: int, frequencies: int = 8,
-                 self_layers: int = 0, normals: bool = False, image_channels: int | None = None,
-                 ff_ratio: float = 4.0):
+    def __init__(self, cfg, normals: bool = False):
+        """`cfg`: the ``model`` config section (`ModelConfig`); `normals`: points carry normals (data.point_normals)."""
         super().__init__()
-        self.fourier = FourierEmbedding(frequencies)
+        width, heads, ratio = cfg.encoder_width, cfg.encoder_heads, cfg.encoder_ff_ratio
+        self.fourier = FourierEmbedding(cfg.fourier_frequencies)
         self.normals = normals
+        self.grid_padding = cfg.grid_padding
         self.input_proj = nn.Linear(self.fourier.out_dim + (3 if normals else 0), width)
-        self.image_proj = nn.Linear(image_channels, width) if image_channels else None
+        self.image_proj = nn.Linear(cfg.image_channels, width) if cfg.image_features else None
         self.ln_in = nn.LayerNorm(width)
-        self.queries = nn.Parameter(torch.randn(num_latents, width) * 0.02)
-        self.cross = AttentionBlock(width, heads, ff_ratio, cross=True)
-        self.layers = nn.ModuleList(AttentionBlock(width, heads, ff_ratio, cross=False) for _ in range(self_layers))
-        self.ln_out = nn.LayerNorm(width)
-        self.latent_proj = nn.Linear(width, latent_dim)
+        self.queries = nn.Parameter(torch.randn(cfg.num_latents, width) * 0.02)
+        self.cross = AttentionBlock(width, heads, ratio, cross=True, kv_norm=cfg.encoder_kv_norm)
+        self.layers = nn.ModuleList(AttentionBlock(width, heads, ratio, cross=False)
+                                    for _ in range(cfg.encoder_self_layers))
+        self.ln_out = nn.LayerNorm(width) if cfg.encoder_out_norm else None
+        self.latent_proj = nn.Linear(width, cfg.latent_dim)
 
     def forward(self, points: torch.Tensor, normals: torch.Tensor | None = None,
                 image_feat: torch.Tensor | None = None, image_index: torch.Tensor | None = None,
@@ -106,10 +116,13 @@ class PointEncoder(nn.Module):
         if self.image_proj is not None:
             if image_feat is None or uv is None or image_index is None:
                 raise ValueError("image_features is on: the encoder needs the image feature map, uv and image_index")
-            x = x + self.image_proj(sample_image_features(image_feat, image_index, uv).to(x.dtype))
+            feat = sample_image_features(image_feat, image_index, uv, self.grid_padding)
+            x = x + self.image_proj(feat.to(x.dtype))
         x = self.ln_in(x)
         q = self.queries.to(x.dtype).expand(points.shape[0], -1, -1)  # (B, L, W)
         z = self.cross(q, x)
         for layer in self.layers:
             z = layer(z)
-        return self.latent_proj(self.ln_out(z))  # (B, L, latent_dim)
+        if self.ln_out is not None:
+            z = self.ln_out(z)
+        return self.latent_proj(z)  # (B, L, latent_dim)

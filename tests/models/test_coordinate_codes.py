@@ -84,5 +84,5 @@ def test_model_starts_coordinate_rows_from_codes_and_leaves_the_rest(tok):
         assert not torch.allclose(w[ids], w0[ids])
     last = tok.coordinate_groups()[-1]
     bins = max(len(np.unique(last[1][:, a])) for a in range(last[1].shape[1]))
-    assert torch.allclose(d.wte.weight[last[0]], coordinate_codes(torch.from_numpy(last[1]), d.spec.n_embd, bins))
+    assert torch.allclose(d.wte.weight[last[0]], coordinate_codes(torch.from_numpy(last[1]), d.cfg.n_embd, bins))
     assert torch.equal(d.wte.weight[ids], d.lm_head.weight[ids])

@@ -7,15 +7,16 @@ import math
 import pytest
 import torch
 
-from pixarmesh.models.decoder import Decoder, DecoderSpec, segment_losses
+from pixarmesh.models.decoder import Decoder, segment_losses
+from pixarmesh.schema import ModelConfig
 from pixarmesh.tokenizers.sequence import TokenType as T
 
 
-def make_decoder(conditioning="prefix", mlp="gelu", vocab=11, dtype=torch.float64, seed=0):
+def make_decoder(conditioning="prefix", mlp="gelu", vocab=11, dtype=torch.float64, seed=0, **switches):
     torch.manual_seed(seed)
-    spec = DecoderSpec(vocab_size=vocab, n_layer=2, n_embd=16, n_head=4, max_seq_len=40, cond_dim=6,
-                       num_cond=5, conditioning=conditioning, mlp=mlp, max_faces=10)
-    return Decoder(spec).to(dtype).eval()
+    cfg = ModelConfig(n_layer=2, n_embd=16, n_head=4, max_seq_len=40, latent_dim=6, num_latents=5,
+                      conditioning=conditioning, mlp=mlp, max_faces=10, face_count_dropout=0.0, **switches)
+    return Decoder(cfg, vocab).to(dtype).eval()
 
 
 def test_segment_losses_hand_example():
@@ -72,7 +73,7 @@ def test_prefill_and_steps_match_full_forward(conditioning, mlp):
     torch.testing.assert_close(last, full[:, 3])
     for t in range(4, 12):
         torch.testing.assert_close(dec.step(tokens[:, t], cache), full[:, t])
-    assert cache.length == dec.spec.prefix_len + 12
+    assert cache.length == dec.prefix_len + 12
 
 
 @pytest.mark.parametrize("conditioning", ["prefix", "cross_attention"])
@@ -82,7 +83,7 @@ def test_cache_grows_on_demand_and_still_matches_full_forward(conditioning):
     tokens = torch.randint(0, 11, (2, 30), generator=g)
     cond = torch.randn(2, 5, 6, generator=g, dtype=torch.float64)
     full, _ = dec(tokens, cond)
-    p = dec.spec.prefix_len
+    p = dec.prefix_len
     last, cache = dec.prefill(tokens[:, :2], cond, capacity_tokens=40, chunk=1)
     assert cache.capacity == p + 2 + 1  # the prefill plus one chunk, not prefix + 40
     torch.testing.assert_close(last, full[:, 1])
@@ -139,12 +140,12 @@ def test_prefix_conditioning_uses_the_face_count_and_cross_attention_the_latents
     d, _ = dec(tokens, cond, num_faces=torch.tensor([10]))
     assert not torch.allclose(a, b)
     torch.testing.assert_close(c, d)
-    assert dec.spec.prefix_len == 6 and dec.face_emb.num_embeddings == 11
+    assert dec.prefix_len == 6 and dec.face_emb.num_embeddings == 11
 
 
 def test_face_count_index_unknown_and_dropout():
     dec = make_decoder("prefix")
-    dec.spec.face_count_dropout = 1.0
+    dec.cfg.face_count_dropout = 1.0
     n = torch.tensor([5, 12])
     assert dec.face_index(None, 2, "cpu").tolist() == [0, 0]
     assert dec.face_index(n, 2, "cpu").tolist() == [5, 10]  # eval: no dropout
@@ -160,8 +161,8 @@ def test_too_long_sequence_is_a_clear_error():
 
 def test_unknown_conditioning_is_rejected():
     with pytest.raises(ValueError, match="conditioning"):
-        Decoder(DecoderSpec(vocab_size=5, n_layer=1, n_embd=8, n_head=2, max_seq_len=4, cond_dim=2, num_cond=1,
-                            conditioning="film"))
+        Decoder(ModelConfig(n_layer=1, n_embd=8, n_head=2, max_seq_len=4, latent_dim=2, num_latents=1,
+                            conditioning="film"), 5)
 
 
 def test_gradient_checkpointing_gives_the_same_loss_and_gradients():
@@ -169,7 +170,7 @@ def test_gradient_checkpointing_gives_the_same_loss_and_gradients():
     dec.train()
     g = torch.Generator().manual_seed(0)
     tokens = torch.randint(0, 11, (3, 9), generator=g)
-    cond = torch.randn(3, dec.spec.num_cond, dec.spec.cond_dim, generator=g, dtype=torch.float64)
+    cond = torch.randn(3, dec.cfg.num_latents, dec.cfg.latent_dim, generator=g, dtype=torch.float64)
     types = torch.full((3, 8), 4, dtype=torch.int8)
 
     def grads(flag: bool):

@@ -60,7 +60,7 @@ def test_cache_memory_follows_the_generated_tokens_not_the_cap(monkeypatch):
     tok = TOKENIZERS["edgerunner"]()
     model, _, cond = model_and_cond(tok, "prefix")
     g = tok.grammar()
-    cap = model.decoder.spec.max_seq_len  # the largest cap allowed: the old cache was prefix + cap + 1 per row
+    cap = model.decoder.cfg.max_seq_len  # the largest cap allowed: the old cache was prefix + cap + 1 per row
     caches, prefill = [], model.decoder.prefill
 
     def small_chunks(*args, **kwargs):  # grow from a small start, so the test sees the growth
@@ -74,7 +74,7 @@ def test_cache_memory_follows_the_generated_tokens_not_the_cap(monkeypatch):
     for a, b in zip(cached, uncached, strict=True):
         np.testing.assert_array_equal(a["tokens"], b["tokens"])
         assert a["finished"] == b["finished"]
-    longest = model.decoder.spec.prefix_len + max(len(r["tokens"]) for r in cached)
+    longest = model.decoder.prefix_len + max(len(r["tokens"]) for r in cached)
     assert all(r["finished"] for r in cached) and longest < cap // 2  # rows end well before the cap
     assert caches[0].capacity <= 1.5 * longest + 8  # O(generated tokens) ...
     assert caches[0].capacity < caches[0].max_capacity  # ... not prefix + cap

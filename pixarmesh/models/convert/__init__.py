@@ -1,0 +1,75 @@
+"""Importers of released checkpoints: the official tensors -> this project's `PixARMesh`, exactly.
+
+    pixarmesh import-weights edgerunner SRC [--encoder SRC] --out RUN_DIR
+
+`import_weights(variant, src, encoder, out)` reads the source(s) (`source.open_source`: a local
+folder in the Hugging Face layout, a file, or a hub id from the local cache), converts them with the
+variant's mapping module (`edgerunner.py`; one module per variant, each with a `convert(sources,
+cfg, tokenizer, build)`), loads the result strictly into a freshly built model, and writes
+
+    RUN_DIR/config.yaml                          the resolved config (the source's settings applied)
+    RUN_DIR/checkpoints/last/model.safetensors   the weights
+    RUN_DIR/import_report.json                   per source tensor and per model tensor (`report.py`)
+
+all at once (the folder is built under a temporary name and renamed into place). The run dir then
+loads with `pixarmesh.models.from_pretrained`, `pixarmesh infer --checkpoint` and `train.init_from`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from pixarmesh.models.convert import edgerunner
+from pixarmesh.models.convert.report import NEW, ImportReport
+from pixarmesh.models.convert.source import LazyTensors, Source, open_source
+from pixarmesh.models.weights import WeightLoadError
+
+__all__ = ["VARIANTS", "import_weights", "convert_sources", "open_source", "Source", "LazyTensors",
+           "ImportReport", "NEW", "REPORT"]
+
+VARIANTS = {"edgerunner": edgerunner}
+REPORT = "import_report.json"
+
+
+def convert_sources(variant: str, sources: dict[str, Source], cfg, device: str | torch.device = "cpu",
+                    seed: int = 0):
+    """(resolved config, state dict, report); on ``device="meta"`` a shapes-only dry run."""
+    from pixarmesh.models.pixarmesh import build_model
+    from pixarmesh.tokenizers import tokenizer_from_config
+
+    if variant not in VARIANTS:
+        raise WeightLoadError(f"unknown variant {variant!r}; known: {', '.join(VARIANTS)}")
+    tokenizer = tokenizer_from_config(cfg.tokenizer)
+
+    def build(c):
+        with torch.device(device):
+            torch.manual_seed(seed)  # new tensors (the paper's additions) start from the model's own init
+            return build_model(c, tokenizer, pretrained_image_encoder=False)
+
+    return VARIANTS[variant].convert(sources, cfg, tokenizer, build)
+
+
+def import_weights(variant: str, src: str | Path, out: str | Path, encoder: str | Path | None = None,
+                   config: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()) -> ImportReport:
+    """Convert `src` (+ `encoder`) into the run dir `out`; `config` + `overrides`: the base config
+    (data, tokenizer, image encoder; default: the schema's paper settings). Returns the report."""
+    from pixarmesh.config import load_config, save_config
+    from pixarmesh.io import atomic_dir
+    from pixarmesh.models.pixarmesh import build_model
+    from pixarmesh.models.weights import WEIGHTS, load_state_into, save_weights
+    from pixarmesh.tokenizers import tokenizer_from_config
+
+    sources = {"decoder": open_source(src)}
+    if encoder is not None:
+        sources["encoder"] = open_source(encoder)
+    base = load_config(config, list(overrides))
+    cfg, state, report = convert_sources(variant, sources, base)
+    model = build_model(cfg, tokenizer_from_config(cfg.tokenizer), pretrained_image_encoder=False)
+    load_state_into(model, state, source=f"imported {variant} weights")  # strict: every key, every shape
+    with atomic_dir(out) as tmp:
+        save_config(cfg, tmp / "config.yaml")
+        save_weights(model.state_dict(), tmp / "checkpoints" / "last" / WEIGHTS)
+        report.write(tmp / REPORT)
+    return report
