@@ -353,8 +353,8 @@ def convert(sources: dict, cfg, tokenizer, build) -> tuple[object, dict, ImportR
         raise WeightLoadError(f"{sources['decoder'].path}: no config.json beside the decoder weights")
     fields = model_settings(dec_cfg, enc_cfg, view, report, tokenizer.vocab_size,
                             where=str(sources["decoder"].path / "config.json"), base_heads=cfg.model.encoder_heads)
-    if not fields.get("image_features"):
-        fields["image_features"] = False
+    if "image_channels" not in fields:  # a base encoder: the image-feature projection is the paper's addition
+        report.setting("image_features", cfg.model.image_features, "the base config (the source has no extra_feat_proj)")
     try:
         model_cfg = dataclasses.replace(cfg.model, **fields)
         model_cfg.validate()
