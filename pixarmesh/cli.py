@@ -123,6 +123,15 @@ def build_parser() -> argparse.ArgumentParser:
     _add_grow_boxes_arg(p)
     p.set_defaults(func=_run_infer)
 
+    p = sub.add_parser("import-weights", help="convert released weights (Hugging Face layout or hub id) into a run dir that infer, train.init_from and from_pretrained load")
+    p.add_argument("variant", choices=("edgerunner",), help="which released model family")
+    p.add_argument("src", help="checkpoint folder (config.json + model.safetensors / shards / pytorch_model.bin), file, or hub id in the local cache")
+    p.add_argument("--encoder", default=None, help="the base pair's point-encoder folder or hub id (e.g. zx1239856/edgerunner-pc-encoder)")
+    p.add_argument("--out", required=True, help="run dir to write: config.yaml, checkpoints/last/model.safetensors, import_report.json")
+    p.add_argument("--config", default=None, help="base config for what the weights do not fix (data, tokenizer, image encoder; default: the schema's paper settings)")
+    p.add_argument("overrides", nargs="*", help="section.key=value overrides of the base config")
+    p.set_defaults(func=_run_import_weights)
+
     p = sub.add_parser("baseline", help="reference baseline: class mean box at the observed centroid holding the class medoid mesh")
     _add_inference_args(p)
     p.add_argument("--train-split", default=None, help="split the class statistics come from (default data.train_split)")
@@ -371,6 +380,21 @@ def _run_infer(args: argparse.Namespace) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     _print_inference_summary(summary, args.out)
+    return 0
+
+
+def _run_import_weights(args: argparse.Namespace) -> int:
+    from pixarmesh.config import ConfigError
+    from pixarmesh.models.convert import REPORT, import_weights
+    from pixarmesh.models.weights import WeightLoadError
+
+    try:
+        report = import_weights(args.variant, args.src, args.out, encoder=args.encoder, config=args.config,
+                                overrides=args.overrides + [f"train.run_dir={args.out}"])
+    except (WeightLoadError, ConfigError, FileNotFoundError) as e:
+        raise UsageError(str(e)) from None
+    print(report.summary())
+    print(f"wrote {args.out}/config.yaml, {args.out}/checkpoints/last/model.safetensors, {args.out}/{REPORT}")
     return 0
 
 

@@ -8,6 +8,21 @@ model:
   n_layer: 4
   n_embd: 128
   coordinate_init: true  # coordinate tokens start from sine codes of their positions (2x box IoU at 300 steps)
+  # the project's own decoder and encoder design, not the released EdgeRunner's switches of tiny.yaml
+  # (the demo's numbers in the README were measured with it; post-LN is less forgiving from scratch)
+  vocab_pad_multiple: 1
+  norm_position: pre
+  final_norm: true
+  activation: gelu
+  cond_norm: false
+  face_buckets: []
+  face_rows: 0
+  encoder_kv_norm: true
+  encoder_out_norm: true
+  context_heads: 4
+  context_norm: true
+  image_pad: bottom_right
+  grid_padding: border
 data:
   num_workers: 1
   object_points: 256  # fewer points: cheaper steps, and no worse boxes at this scale than 512

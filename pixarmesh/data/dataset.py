@@ -296,6 +296,13 @@ class ObjectDataset:
         self._images.clear()
 
     # --- per image --------------------------------------------------------------------------------
+    def _uv(self, pixels: np.ndarray, h: int, w: int) -> np.ndarray:
+        """uv of `pixels` on the padded image the model sees (`model.image_pad`); at inference with
+        `model.uv_frame: official_inference`, the released EdgeRunner's unpadded-image uv instead."""
+        m = self.cfg.model
+        frame = "unpadded" if not self.targets and m.uv_frame == "official_inference" else m.image_pad
+        return uv_for_grid_sample(pixels, h, w, frame=frame)
+
     def _rays(self, K: np.ndarray, h: int, w: int) -> np.ndarray:
         """(3, H, W) float32 camera rays K^-1 [c, r, 1] of every pixel, as planes (cached per K and size)."""
         key = (K.tobytes(), h, w)
@@ -353,7 +360,7 @@ class ObjectDataset:
             pred = self.inference_masks(rec)
         elif self.data.masks == "pred":
             pred = self._row_masks(rec)
-        state = _ImageState(rec, st, planes, valid, normals, None, uv_for_grid_sample(pix, h, w), pred)
+        state = _ImageState(rec, st, planes, valid, normals, None, self._uv(pix, h, w), pred)
         state.scene_points = state.points_at(pick)
         if normals is not None:
             state.scene_normals = normals.reshape(-1, 3)[pick]
@@ -418,7 +425,7 @@ class ObjectDataset:
         flat = np.flatnonzero(erode3x3(state.object_mask(mask_key)) & state.valid)
         pick = flat[draw(len(flat), self.data.object_points, rng)]
         h, w = state.valid.shape
-        uv = uv_for_grid_sample(np.stack(np.divmod(pick, w), axis=1), h, w)
+        uv = self._uv(np.stack(np.divmod(pick, w), axis=1), h, w)
         st = state.transform
         sample = {
             "uid": rec.uid, "image_key": f"{rec.uid}|{self.seed}|{self.epoch}|{int(self.augment)}",

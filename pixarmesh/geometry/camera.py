@@ -29,7 +29,7 @@ import numpy as np
 
 __all__ = ["FLIP", "gravity_to_camera", "backproject", "pixel_rays", "camera_to_gravity", "gravity_from_camera",
            "depth_to_gravity", "object_to_gravity", "project_to_pixels", "camera_from_pose", "padded_size",
-           "uv_for_grid_sample"]
+           "uv_for_grid_sample", "pad_offset"]
 
 FLIP = np.diag([-1.0, -1.0, 1.0])  # OpenCV camera <-> flipped camera (x left, y up, z forward)
 
@@ -125,17 +125,34 @@ def camera_from_pose(position, yaw: float, pitch: float, focal: float, height: i
 
 
 def padded_size(height: int, width: int, multiple: int = 28) -> tuple[int, int]:
-    """(H_pad, W_pad): the image size rounded up to a multiple of `multiple` (bottom/right padding)."""
+    """(H_pad, W_pad): the image size rounded up to a multiple of `multiple`."""
     return -(-height // multiple) * multiple, -(-width // multiple) * multiple
 
 
-def uv_for_grid_sample(pixels, height: int, width: int, multiple: int = 28) -> np.ndarray:
+def pad_offset(height: int, width: int, pad: str, multiple: int = 28) -> tuple[int, int]:
+    """(top, left) zero rows/columns before the image when padding it to a multiple of `multiple`:
+    none for ``bottom_right``, floor(pad / 2) for ``center`` (the DPT image processor's centring)."""
+    if pad not in ("bottom_right", "center"):
+        raise ValueError(f"image pad must be 'bottom_right' or 'center', got {pad!r}")
+    if pad == "bottom_right":
+        return 0, 0
+    return (-height % multiple) // 2, (-width % multiple) // 2
+
+
+def uv_for_grid_sample(pixels, height: int, width: int, multiple: int = 28, frame: str = "bottom_right") -> np.ndarray:
     """(N, 2) float32 (u, v) for ``grid_sample(align_corners=False)`` on the padded image.
 
-    `pixels` (N, 2) are (row, col); u = (col + 0.5) / W_pad * 2 - 1, v = (row + 0.5) / H_pad * 2 - 1.
+    `pixels` (N, 2) are (row, col). `frame` is the image padding (``bottom_right`` or ``center``):
+    u = (col + left + 0.5) / W_pad * 2 - 1, v = (row + top + 0.5) / H_pad * 2 - 1; or ``unpadded``,
+    the released EdgeRunner inference's uv, u = (col + 0.5) / W * 2 - 1 (off by up to the padding at
+    the borders against its centre-padded feature map, exact at the centre; official-weights.md §3.5 I4).
     """
-    hp, wp = padded_size(height, width, multiple)
     px = np.asarray(pixels, np.float64)
-    u = (px[:, 1] + 0.5) / wp * 2 - 1
-    v = (px[:, 0] + 0.5) / hp * 2 - 1
+    if frame == "unpadded":
+        hp, wp, top, left = height, width, 0, 0
+    else:
+        hp, wp = padded_size(height, width, multiple)
+        top, left = pad_offset(height, width, frame, multiple)
+    u = (px[:, 1] + left + 0.5) / wp * 2 - 1
+    v = (px[:, 0] + top + 0.5) / hp * 2 - 1
     return np.stack([u, v], axis=1).astype(np.float32)

@@ -307,6 +307,8 @@ def run_inference(predictor, cfg, split: str, out: str | Path, subset: list[str]
         counts["not_in_split"] = len(missing)
     summary = {"method": predictor.name, "checkpoint": str(predictor.checkpoint), "split": split, "inputs": inputs,
                "grow_boxes": getattr(predictor, "grow_boxes", None), "settings": getattr(predictor, "settings", None),
+               "decoding": {k: getattr(cfg.model, k) for k in ("decode_constraint", "uv_frame", "mesh_cleanup")}
+               if getattr(predictor, "model", None) is not None else None,
                **summarize(preds, counts, failures, not_visible)}
     atomic_write_text(out / SUMMARY_FILE, json.dumps(summary, indent=1))
     return summary

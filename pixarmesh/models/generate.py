@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from pixarmesh.models.decoder import Decoder
+from pixarmesh.models.official_decoding import official_cleanup, official_grammar, parse_official
 from pixarmesh.tokenizers.sequence import parse_object_sequence
 
 __all__ = ["SamplingConfig", "generate_tokens", "generate_objects", "GeneratedObject", "filter_logits"]
@@ -141,6 +142,7 @@ def generate_tokens(decoder: Decoder, cond: torch.Tensor, bos_id: int, grammar=N
     for step in range(p, cap + 1):
         logits = logits.float()
         if grammar is not None:
+            logits = logits[:, : allowed.shape[1]]  # rows past the grammar's ids (vocabulary padding) never win
             logits = logits.masked_fill(~allowed[state], float("-inf"))
             # rows done since the last check ride along until it (their tokens land past their end and are
             # never read); finite logits keep their draw valid in the dead state
@@ -192,6 +194,7 @@ class GeneratedObject:
     vertices: np.ndarray | None  # (V, 3) canonical mesh (None in stage-1 mode or on failure)
     faces: np.ndarray | None  # (F, 3)
     error: str | None  # None when the sequence is complete and well formed
+    decoding: str = "grammar"  # the constraint it was generated under: "grammar" or "official" (model.decode_constraint)
 
 
 @torch.no_grad()
@@ -204,25 +207,35 @@ def generate_objects(model, batch: dict, tokenizer, sampling: SamplingConfig | N
     `prefix` (B, P): forced leading tokens (e.g. `<bos> pose <sep>` of a given layout), see `generate_tokens`.
     """
     s = sampling or SamplingConfig()
+    decoding = getattr(model.cfg, "decode_constraint", "grammar")
     was_training = model.training
     model.eval()
     try:
         cond = model.encode(batch)
-        g = tokenizer.grammar()
+        if decoding == "official":
+            g = official_grammar(tokenizer, model.decoder.wte.num_embeddings)
+        else:
+            g = tokenizer.grammar()
         rows = generate_tokens(model.decoder, cond, tokenizer.bos_id, g, s,
                                stop_state=g.mesh_start if stage1 else None, num_faces=num_faces, prefix=prefix)
     finally:
         model.train(was_training)
-    results = []
-    for r in rows:
+    return [_decode_row(r, tokenizer, s, stage1, decoding, getattr(model.cfg, "mesh_cleanup", "grid")) for r in rows]
+
+
+def _decode_row(r: dict, tokenizer, s: SamplingConfig, stage1: bool, decoding: str, cleanup: str) -> GeneratedObject:
+    if decoding == "official":
+        corners, mesh_tokens, error = parse_official(tokenizer, r["tokens"], stage1=stage1)
+    else:
         parsed = parse_object_sequence(tokenizer, r["tokens"], stage1=stage1)
-        error = parsed.error
-        if not r["finished"]:
-            cut = len(r["tokens"]) > s.max_new_tokens
-            why = f"hit the max-token cap ({s.max_new_tokens} tokens)" if cut else "reached a grammar state with no allowed token"
-            error = why + (f": {error}" if error else "")
-        verts = faces = None
-        if not stage1 and parsed.complete:
-            verts, faces = tokenizer.decode(parsed.mesh_tokens)
-        results.append(GeneratedObject(r["tokens"], parsed.corners, verts, faces, error))
-    return results
+        corners, mesh_tokens, error = parsed.corners, parsed.mesh_tokens, parsed.error
+    if not r["finished"]:
+        cut = len(r["tokens"]) > s.max_new_tokens
+        why = f"hit the max-token cap ({s.max_new_tokens} tokens)" if cut else "reached a grammar state with no allowed token"
+        error = why + (f": {error}" if error else "")
+    verts = faces = None
+    if not stage1 and error is None:
+        verts, faces = tokenizer.decode(mesh_tokens)
+        if cleanup == "official":
+            verts, faces = official_cleanup(verts, faces)
+    return GeneratedObject(r["tokens"], corners, verts, faces, error, decoding)

@@ -26,6 +26,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from pixarmesh.geometry.camera import pad_offset
+
 __all__ = ["ImageEncoder", "dinov2_config", "pad_offset", "PAD_MULTIPLE", "KNOWN_CONFIGS"]
 
 PAD_MULTIPLE = 28
@@ -66,15 +68,6 @@ def dinov2_config(spec: str, channels: int):
     if spec in KNOWN_CONFIGS:
         return Dinov2WithRegistersConfig(**_COMMON, **KNOWN_CONFIGS[spec])
     return None
-
-
-def pad_offset(height: int, width: int, pad: str, multiple: int = PAD_MULTIPLE) -> tuple[int, int]:
-    """(top, left) zero rows/columns before the image when padding to a multiple of `multiple`."""
-    if pad not in ("bottom_right", "center"):
-        raise ValueError(f"image pad must be 'bottom_right' or 'center', got {pad!r}")
-    if pad == "bottom_right":
-        return 0, 0
-    return (-height % multiple) // 2, (-width % multiple) // 2
 
 
 class ImageEncoder(nn.Module):

@@ -155,7 +155,8 @@ def model_settings(dec_cfg: dict | None, enc_cfg: dict | None, shape, report: Im
         report.setting(k, v, "the released EdgeRunner model's code (not in the tensors)")
     out.update(_decoder_settings(dec_cfg, shape, report, where))
     out.update(_encoder_settings(enc_cfg, shape, report, base_heads))
-    out["context_aggregation"] = True
+    if "ctx_aggregator.cross_attn.in_proj_weight" in shape.names:
+        out["context_aggregation"] = True  # else the base config says (the aggregator is the paper's addition)
     out["context_heads"] = CONTEXT_HEADS
     report.setting("context_heads", CONTEXT_HEADS, "the official code's nn.MultiheadAttention(64, 8)")
     faces = shape("embed_num_face.weight")[0]
