@@ -54,6 +54,7 @@ def greedy_hits(model, batch: dict, grammar, pad_id: int, num_faces: torch.Tenso
     finally:
         model.train(was_training)
     allowed, next_state = grammar.torch_tables(tokens.device)  # (S, V), (S, V)
+    logits = logits[..., : allowed.shape[1]]  # vocabulary padding rows (model.vocab_pad_multiple) never win
     state = torch.full((tokens.shape[0],), grammar.start, dtype=torch.long, device=tokens.device)  # (B,)
     states = []
     for j in range(tokens.shape[1] - 1):

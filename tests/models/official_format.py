@@ -20,12 +20,13 @@ from safetensors.torch import save_file
 
 SIZES = dict(width=32, layers=2, heads=4, latents=8, latent_dim=16, enc_width=32, enc_heads=4, image_channels=32,
              max_seq_len=64, rows=128, freqs=8)
+# the sizes of configs/models/tiny.yaml, so an import loads into the toy world's training config
+TINY_PRESET = dict(SIZES, width=64, latents=16, enc_width=64, max_seq_len=2048)
 
 
-def opt_reference(pre_ln: bool, rows: int, positions: int, seed: int = 0):
+def opt_reference(pre_ln: bool, rows: int, positions: int, seed: int = 0, s: dict = SIZES):
     from transformers import OPTConfig, OPTForCausalLM
 
-    s = SIZES
     cfg = OPTConfig(vocab_size=rows, hidden_size=s["width"], ffn_dim=4 * s["width"], num_hidden_layers=s["layers"],
                     num_attention_heads=s["heads"], max_position_embeddings=positions, do_layer_norm_before=pre_ln,
                     activation_function="relu", word_embed_proj_dim=s["width"], enable_bias=True,
@@ -47,9 +48,8 @@ def basis(freqs: int) -> torch.Tensor:
     return b
 
 
-def encoder_tensors(seed: int, extra: bool) -> dict[str, torch.Tensor]:
+def encoder_tensors(seed: int, extra: bool, s: dict = SIZES) -> dict[str, torch.Tensor]:
     """Root-named EdgeRunnerPointEncoder tensors (the edgerunner-pc-encoder layout)."""
-    s = SIZES
     w, f = s["enc_width"], s["freqs"]
     g = torch.Generator().manual_seed(seed)
 
@@ -72,9 +72,8 @@ def encoder_tensors(seed: int, extra: bool) -> dict[str, torch.Tensor]:
     return t
 
 
-def decoder_tensors(ref, seed: int, projector: bool = True) -> dict[str, torch.Tensor]:
+def decoder_tensors(ref, seed: int, projector: bool = True, s: dict = SIZES) -> dict[str, torch.Tensor]:
     """ShapeOPT decoder tensors: HF OPT's, positions without the offset, plus face table and projector."""
-    s = SIZES
     t = {k: v.detach().clone() for k, v in ref.state_dict().items()}
     t["model.decoder.embed_positions.weight"] = t["model.decoder.embed_positions.weight"][2:].clone()
     g = torch.Generator().manual_seed(seed + 1)
@@ -95,13 +94,12 @@ def _write(folder: Path, tensors: dict, config: dict | None) -> Path:
     return folder
 
 
-def official_checkpoint(folder: Path, pre_ln: bool = False, seed: int = 0):
+def official_checkpoint(folder: Path, pre_ln: bool = False, seed: int = 0, s: dict = SIZES):
     """A tiny PixARMesh-EdgeRunner folder; returns (the OPT reference, all written tensors)."""
-    s = SIZES
     positions = s["latents"] + 1 + s["max_seq_len"]
-    ref = opt_reference(pre_ln, s["rows"], positions, seed)
-    t = decoder_tensors(ref, seed)
-    t.update({"cond_encoder.encoder." + k: v for k, v in encoder_tensors(seed + 2, extra=True).items()})
+    ref = opt_reference(pre_ln, s["rows"], positions, seed, s)
+    t = decoder_tensors(ref, seed, s=s)
+    t.update({"cond_encoder.encoder." + k: v for k, v in encoder_tensors(seed + 2, extra=True, s=s).items()})
     g = torch.Generator().manual_seed(seed + 3)
     d = s["latent_dim"]
     t["ctx_aggregator.cross_attn.in_proj_weight"] = torch.randn(3 * d, d, generator=g) * 0.3
@@ -110,17 +108,16 @@ def official_checkpoint(folder: Path, pre_ln: bool = False, seed: int = 0):
     t["ctx_aggregator.cross_attn.out_proj.bias"] = torch.randn(d, generator=g) * 0.1
     if pre_ln:
         assert "model.decoder.final_layer_norm.weight" in t  # HF OPT's pre-LN tree has the final norm
-    _write(folder, t, ref.config.to_dict())
+    _write(folder, t, {**ref.config.to_dict(), "model_type": "shape-opt", "with_ctx_pc": True})  # ShapeOPTConfig's
     return ref, t
 
 
-def base_pair(root: Path, seed: int = 0, vocab: int = 70):
+def base_pair(root: Path, seed: int = 0, vocab: int = 70, s: dict = SIZES):
     """The base form: decoder folder (vocabulary `vocab`, no <sep>) + encoder folder; returns (ref, dec, enc)."""
-    s = SIZES
     positions = s["latents"] + 1 + s["max_seq_len"]
-    ref = opt_reference(False, vocab, positions, seed)
-    dec = decoder_tensors(ref, seed)
-    enc = encoder_tensors(seed + 2, extra=False)
+    ref = opt_reference(False, vocab, positions, seed, s)
+    dec = decoder_tensors(ref, seed, s=s)
+    enc = encoder_tensors(seed + 2, extra=False, s=s)
     _write(root / "decoder", dec, ref.config.to_dict())
     _write(root / "encoder", enc, {"model_type": "EdgeRunnerPointEncoder", "hidden_dim": s["enc_width"],
                                     "num_heads": s["enc_heads"], "latent_size": s["latents"],

@@ -5,7 +5,8 @@
 `import_weights(variant, src, encoder, out)` reads the source(s) (`source.open_source`: a local
 folder in the Hugging Face layout, a file, or a hub id from the local cache), converts them with the
 variant's mapping module (`edgerunner.py`; one module per variant, each with a `convert(sources,
-cfg, tokenizer, build)`), loads the result strictly into a freshly built model, and writes
+cfg, tokenizer, build)`) into the state dict of a freshly built model (every key, every shape
+checked), and writes
 
     RUN_DIR/config.yaml                          the resolved config (the source's settings applied)
     RUN_DIR/checkpoints/last/model.safetensors   the weights
@@ -57,19 +58,15 @@ def import_weights(variant: str, src: str | Path, out: str | Path, encoder: str 
     (data, tokenizer, image encoder; default: the schema's paper settings). Returns the report."""
     from pixarmesh.config import load_config, save_config
     from pixarmesh.io import atomic_dir
-    from pixarmesh.models.pixarmesh import build_model
-    from pixarmesh.models.weights import WEIGHTS, load_state_into, save_weights
-    from pixarmesh.tokenizers import tokenizer_from_config
+    from pixarmesh.models.weights import WEIGHTS, save_weights
 
     sources = {"decoder": open_source(src)}
     if encoder is not None:
         sources["encoder"] = open_source(encoder)
     base = load_config(config, list(overrides))
-    cfg, state, report = convert_sources(variant, sources, base)
-    model = build_model(cfg, tokenizer_from_config(cfg.tokenizer), pretrained_image_encoder=False)
-    load_state_into(model, state, source=f"imported {variant} weights")  # strict: every key, every shape
+    cfg, state, report = convert_sources(variant, sources, base)  # every model key, shapes checked (report.check)
     with atomic_dir(out) as tmp:
         save_config(cfg, tmp / "config.yaml")
-        save_weights(model.state_dict(), tmp / "checkpoints" / "last" / WEIGHTS)
+        save_weights(state, tmp / "checkpoints" / "last" / WEIGHTS)
         report.write(tmp / REPORT)
     return report

@@ -90,7 +90,7 @@ def _decoder_settings(cfg: dict | None, shape, report: ImportReport, where: str)
             report.setting(k, v, "upstream EdgeRunner code (no config.json)" if k != "n_layer" else "tensor names")
         report.notes.append("no config.json: post-LN, ReLU and 16 heads of 96 channels assumed from upstream EdgeRunner")
         return out
-    if cfg.get("model_type", "opt") != "opt":
+    if cfg.get("model_type", "opt") not in ("opt", "shape-opt", "shape_opt"):  # ShapeOPTConfig says "shape-opt"
         raise WeightLoadError(f"{where}: model_type {cfg['model_type']!r} is not an OPT decoder")
     hidden = _need(cfg, "hidden_size", where)
     for key, want in (("word_embed_proj_dim", hidden), ("enable_bias", True), ("layer_norm_elementwise_affine", True),
@@ -222,17 +222,25 @@ class CanonicalView:
         return [f"{role}:{name}" for role, name in self._where.values()]
 
 
-def _check_basis(basis: torch.Tensor) -> None:
-    """The official PointEmbed basis must be block-diagonal 2^k pi: the project computes it, not loads it."""
+def _check_basis(basis: torch.Tensor, report: ImportReport) -> None:
+    """The official PointEmbed basis must be block-diagonal 2^k pi: the project computes it, not loads it.
+
+    A basis stored in 16 bits holds 2^k pi rounded (bf16: pi = 3.140625); that passes with a note,
+    since the project's exact frequencies then differ from the file's by that rounding.
+    """
     if basis.device.type == "meta":
         return
     f = basis.shape[1] // 3
     want = torch.zeros(3, 3 * f, dtype=torch.float64)
     for a in range(3):
         want[a, a * f:(a + 1) * f] = (2.0 ** torch.arange(f, dtype=torch.float64)) * math.pi
-    if not torch.allclose(basis.double(), want, rtol=1e-6, atol=1e-6):
+    off = (basis.double() - want).abs().max().item()
+    if not torch.allclose(basis.double(), want, rtol=1e-2, atol=1e-6):
         raise WeightLoadError("cond_encoder.encoder.point_embed.basis is not the block-diagonal 2^k pi basis "
-                              "the project's Fourier embedding computes")
+                              f"the project's Fourier embedding computes (max deviation {off:.3g})")
+    if off > 1e-5 * want.abs().max().item():
+        report.notes.append(f"point_embed.basis deviates from 2^k pi by up to {off:.3g} (stored rounded); the "
+                            f"model uses the exact frequencies")
 
 
 class _Mapper:
@@ -307,7 +315,7 @@ def _map_encoder(m: _Mapper, view: CanonicalView, init: dict) -> None:
     e, p = ENC, "point_encoder."
     m.copy(p + "queries", e + "query_embed", "squeezed", lambda t: t[0], "[1, L, W] -> [L, W]")
     basis = view.get(e + "point_embed.basis")
-    _check_basis(basis)
+    _check_basis(basis, m.report)
     role, name = view.origin(e + "point_embed.basis")
     m.report.dropped(role, name, view.shape(e + "point_embed.basis"),
                      "constant 2^k pi Fourier basis (checked), computed by the model")
