@@ -41,16 +41,12 @@ def inference_config(config_path: str | Path | None, data_root: str | Path, dept
 
 def load_inference_model(checkpoint: str | Path, data_root: str | Path, depth: str = "gt", masks: str = "gt",
                          device: str | None = None, overrides: list[str] | tuple[str, ...] = ()):
-    """(cfg, model in eval mode on `device`, tokenizer) of a checkpoint (weights loaded strictly)."""
+    """(cfg, model in eval mode on `device`, tokenizer) of a checkpoint (`from_pretrained`, weights loaded strictly)."""
     import torch
 
-    from pixarmesh.models.pixarmesh import build_model
-    from pixarmesh.tokenizers import tokenizer_from_config
-    from pixarmesh.train.checkpoint import load_state_into, read_weights
+    from pixarmesh.models.pretrained import from_pretrained
 
-    cfg = inference_config(find_run_config(checkpoint), data_root, depth, masks, overrides)
-    tok = tokenizer_from_config(cfg.tokenizer)
-    model = build_model(cfg, tok)
-    load_state_into(model, read_weights(checkpoint), source=str(checkpoint))
     dev = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
-    return cfg, model.to(dev).eval(), tok
+    model = from_pretrained(checkpoint, device=dev, overrides=[
+        f"data.root={data_root}", f"data.depth={depth}", f"data.masks={masks}", "data.augment=false", *overrides])
+    return model.full_config, model, model.tokenizer

@@ -27,7 +27,7 @@ probability ``face_count_dropout`` so the model learns that case (the collate fu
 already in stage 1).
 
 ``forward(tokens, cond, targets=None, types=None, num_faces=None, mesh_head=0)`` returns
-``(logits, loss)``: logits (B, T, V) for the token positions only; loss is a dict with the mean
+``(logits, loss)``: logits (B, T, V) for the token positions only (V: all rows, padding included); loss is a dict with the mean
 cross-entropy over all counted targets (``loss``) and per segment (``pose_loss``, ``mesh_loss``, with
 their target counts, and with ``mesh_head`` > 0 ``head_loss`` / ``head_tokens`` over the first
 ``mesh_head`` mesh targets of each row), computed from the target ``types`` (pose = POSE or SEP

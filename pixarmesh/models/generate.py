@@ -9,7 +9,10 @@ finished row keeps stepping, its tokens discarded, so what is returned does not 
 
 Each step is constrained by the tokenizer's DFA (`TokenGrammar.torch_tables`): logits of tokens not
 allowed in a row's state are set to -inf, then ``state = next_state[state, token]``. Hence every
-finished sequence parses. Sampling: greedy (``temperature=0``), temperature, top-k, top-p, drawn from
+finished sequence parses. Logit rows past the grammar's ids (a padded vocabulary) are dropped first,
+so padding ids are never generated. With `model.decode_constraint: official` the DFA is the released
+EdgeRunner's constraint instead (`official_decoding.official_grammar`), the sequence is read as the
+release reads it and each object records which of the two it was generated under (`decoding`). Sampling: greedy (``temperature=0``), temperature, top-k, top-p, drawn from
 a seeded `torch.Generator`.
 
 `generate_tokens` works on a decoder condition; `generate_objects` runs the full model on a batch

@@ -31,7 +31,7 @@ def test_infer_runs_an_imported_checkpoint(processed_toy_world, tmp_path, capsys
     assert main(["infer", "--checkpoint", str(run), "--data", str(processed_toy_world), "--out", str(out),
                  "--max-new-tokens", "60"]) == 0
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["images"]["done"] == summary["images"]["total"] > 0
+    assert summary["images"]["done"] == summary["images"]["selected"] > 0
     assert summary["decoding"] == {"decode_constraint": "official", "uv_frame": "official_inference",
                                    "mesh_cleanup": "official"}
     assert summary["objects"]["total"] > 0  # random weights: objects may fail, each with its reason

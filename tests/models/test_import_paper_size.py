@@ -92,3 +92,17 @@ def test_upstream_edgerunner_tree_c_maps_completely():
     assert wte["how"] == "padded" and "rows 518..575 new" in wte["detail"]
     assert (cfg.model.norm_position, cfg.model.final_norm, cfg.model.activation) == ("post", False, "relu")
     print(f"\ntree (c): {report.counts()}")
+
+
+def test_imported_paper_weights_fit_the_paper_configs_strictly():
+    """What stage 1 loads (train.init_from: the imported base) and infer runs have the paper preset's shapes."""
+    from pixarmesh.models.pixarmesh import build_model
+
+    for title, config in (("c_edgerunner_upstream_ArAE", None), ("a_pixarmesh_edgerunner(post-LN", OPT_CONFIG)):
+        tree, _, _ = official_tree(title)
+        _, state, _ = convert_sources("edgerunner", {"decoder": meta_source(tree, config)}, load_config(None),
+                                      device="meta")
+        paper = load_config(REPO / "configs/front3d/edgerunner/stage1.yaml")
+        with torch.device("meta"):
+            want = {k: tuple(v.shape) for k, v in build_model(paper, pretrained_image_encoder=False).state_dict().items()}
+        assert {k: tuple(v.shape) for k, v in state.items()} == want

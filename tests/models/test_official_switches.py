@@ -52,6 +52,18 @@ def test_centre_padding_offsets_and_uv():
     np.testing.assert_allclose(raw[0], [0.5 / 648 * 2 - 1, 0.5 / 484 * 2 - 1], rtol=1e-6)
 
 
+def test_centre_padding_equals_mean_colour_rows_before_the_image():
+    from pixarmesh.models.image_encoder import IMAGENET_MEAN, ImageEncoder
+
+    torch.manual_seed(0)
+    img = torch.rand(1, 3, 30, 40)  # pads to 56 x 56: 13 rows on top, 8 columns on the left
+    centre = ImageEncoder("random", 32, pad="center")(img)
+    mean = torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1)
+    shifted = mean.expand(1, 3, 43, 48).clone()  # the mean colour normalizes to the zeros the encoder pads with
+    shifted[:, :, 13:, 8:] = img
+    torch.testing.assert_close(centre, ImageEncoder("random", 32)(shifted), atol=1e-5, rtol=1e-5)
+
+
 def released_allowed(generated: list[int], rows: int) -> set[int]:
     """The released prefix_allowed_tokens_fn (E14) as a counter over the mesh tokens generated so far."""
     if not generated:
