@@ -121,6 +121,33 @@ def test_test_time_scene_fits_the_bound_exactly(processed_toy_world):
     np.testing.assert_allclose(ext, 0, atol=1e-5)  # centred on the observations' AABB
 
 
+def test_centre_padded_uv_points_back_to_the_object_mask(processed_toy_world):
+    from pixarmesh.geometry.camera import pad_offset
+
+    cfg = _cfg(processed_toy_world)
+    cfg.model.image_pad = "center"
+    ds = ObjectDataset(cfg, "train")
+    s = ds[0]
+    st = ds._image_state(ds.items[0][0])
+    h, w = st.valid.shape
+    hp, wp = padded_size(h, w)
+    top, left = pad_offset(h, w, "center")
+    assert (top, left) != (0, 0)  # the toy images do not fill a multiple of 28
+    cols = np.rint((s["object_uv"][:, 0] + 1) / 2 * wp - 0.5).astype(int) - left
+    rows = np.rint((s["object_uv"][:, 1] + 1) / 2 * hp - 0.5).astype(int) - top
+    np.testing.assert_array_equal(st.points_at(rows * w + cols), s["object_points"])
+    cfg.model.uv_frame = "official_inference"  # the released inference's uv: training samples keep the padded frame
+    again = ObjectDataset(cfg, "train")[0]
+    np.testing.assert_array_equal(again["object_uv"], s["object_uv"])
+    inf = ObjectDataset(cfg, "test", train=False, targets=False)  # inference: uv on the unpadded image
+    x = inf[0]
+    st = inf._image_state(inf.items[0][0])
+    h, w = st.valid.shape
+    cols = np.rint((x["object_uv"][:, 0] + 1) / 2 * w - 0.5).astype(int)
+    rows = np.rint((x["object_uv"][:, 1] + 1) / 2 * h - 0.5).astype(int)
+    np.testing.assert_array_equal(st.points_at(rows * w + cols), x["object_points"])
+
+
 def test_object_uv_points_back_to_the_object_mask(processed_toy_world):
     ds = ObjectDataset(_cfg(processed_toy_world), "train")
     s = ds[0]
