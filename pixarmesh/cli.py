@@ -124,7 +124,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_run_infer)
 
     p = sub.add_parser("import-weights", help="convert released weights (Hugging Face layout or hub id) into a run dir that infer, train.init_from and from_pretrained load")
-    p.add_argument("variant", choices=("edgerunner",), help="which released model family")
+    p.add_argument("variant", help="released model family: edgerunner (one mapping module per family in pixarmesh/models/convert/)")
     p.add_argument("src", help="checkpoint folder (config.json + model.safetensors / shards / pytorch_model.bin), file, or hub id in the local cache")
     p.add_argument("--encoder", default=None, help="the base pair's point-encoder folder or hub id (e.g. zx1239856/edgerunner-pc-encoder)")
     p.add_argument("--out", required=True, help="run dir to write: config.yaml, checkpoints/last/model.safetensors, import_report.json")

@@ -175,3 +175,13 @@ def test_hub_id_resolves_through_the_local_cache(tmp_path, monkeypatch):
     monkeypatch.setattr(hc, "HF_HUB_CACHE", str(tmp_path / "cache"))
     src = open_source("someone/tiny-er")
     assert src.config["hidden_size"] == SIZES["width"] and "lm_head.weight" in src.tensors
+
+
+def test_cli_errors_are_one_line_naming_the_problem(tmp_path, capsys):
+    from pixarmesh.cli import main
+
+    assert main(["import-weights", "meshgpt", str(tmp_path), "--out", str(tmp_path / "run")]) == 2
+    assert "unknown variant 'meshgpt'; known: edgerunner" in capsys.readouterr().err
+    assert main(["import-weights", "edgerunner", str(tmp_path / "missing"), "--out", str(tmp_path / "run")]) == 2
+    assert "no such file or folder" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()

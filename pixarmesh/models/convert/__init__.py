@@ -60,6 +60,8 @@ def import_weights(variant: str, src: str | Path, out: str | Path, encoder: str 
     from pixarmesh.io import atomic_dir
     from pixarmesh.models.weights import WEIGHTS, save_weights
 
+    if variant not in VARIANTS:
+        raise WeightLoadError(f"unknown variant {variant!r}; known: {', '.join(VARIANTS)}")
     sources = {"decoder": open_source(src)}
     if encoder is not None:
         sources["encoder"] = open_source(encoder)
