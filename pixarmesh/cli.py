@@ -46,8 +46,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder: metrics.json, details.json, table.md, table.tex")
     p.add_argument("--config", default=None, help="YAML config whose eval section sets the protocol (default: the paper's)")
     p.add_argument("--device", default=None, help="torch device for the alignment (default: cpu)")
+    p.add_argument("--eval-data", default=None, help="released evaluation-data folder: GT meshes, scene points and boxes from it")
+    p.add_argument("--pred-layout", choices=("ours", "official"), default="ours",
+                   help="official: --pred folders hold {uid}_{obj}.ply / {uid}.glb (see pixarmesh.eval.official)")
     p.add_argument("overrides", nargs="*", help="eval.key=value overrides, e.g. eval.restarts=8")
     p.set_defaults(func=_run_eval)
+    _add_reproduce_parser(sub)
 
     p = sub.add_parser("demo", help="run the pipeline on the embedded toy world (what `make demo` runs)")
     p.add_argument("--out", default="runs/demo", help="output folder")
@@ -142,6 +146,36 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _add_reproduce_parser(sub) -> None:
+    p = sub.add_parser("reproduce", help="table1: the paper's Table 1 (+ layout, faces, runtime) from a checkpoint and the evaluation data")
+    p.add_argument("what", choices=("table1",), help="what to reproduce")
+    p.add_argument("--checkpoint", required=True, help="run dir, checkpoints/ folder, step folder or model.safetensors")
+    p.add_argument("--data", required=True, help="dataset root (packed/, processed/)")
+    p.add_argument("--eval-data", required=True, help="released evaluation-data folder (see README, Evaluation)")
+    p.add_argument("--out", required=True, help="output folder: table1.md, table1.tex, metrics.json, infer_*/, eval_*/ (resumable)")
+    p.add_argument("--config", default=None, help="YAML config whose eval section sets the protocol (default: the paper's)")
+    p.add_argument("--device", default=None, help="torch device (default: cuda when available, else cpu)")
+    p.add_argument("--max-new-tokens", type=int, default=None, help="token cap per object (default model.max_seq_len - 1)")
+    p.add_argument("overrides", nargs="*", help="eval.key=value overrides, e.g. eval.restarts=6")
+    p.set_defaults(func=_run_reproduce)
+
+
+def _run_reproduce(args: argparse.Namespace) -> int:
+    cfg = _config(args)
+    from pixarmesh.data.front3d import DataError
+    from pixarmesh.reproduce import reproduce_table1
+
+    try:
+        result = reproduce_table1(args.checkpoint, args.data, args.eval_data, args.out, cfg.eval, args.device,
+                                  args.max_new_tokens)
+    except (DataError, FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(result["table"])
+    print(f"wrote {args.out}/table1.md, table1.tex, metrics.json")
+    return 0
+
+
 def _add_grow_boxes_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--grow-boxes", type=float, default=None, metavar="QUANTILE",
                    help="grow each decoded box along its own axes to hold the object's observed points between their "
@@ -155,6 +189,7 @@ def _add_inference_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="output folder: {uid}/prediction.json + meshes, summary.json (resumable)")
     p.add_argument("--depth", choices=("gt", "pred"), default="gt", help="depth input")
     p.add_argument("--masks", choices=("gt", "pred"), default="gt", help="instance masks input")
+    p.add_argument("--eval-data", default=None, help="released evaluation-data folder: pred depth / masks = its aligned Depth Pro / Grounded-SAM")
 
 
 def _add_perception_args(p: argparse.ArgumentParser) -> None:
@@ -220,7 +255,7 @@ def _run_eval(args: argparse.Namespace) -> int:
 
     try:
         metrics = run_eval(args.pred, args.data, args.out, cfg.eval, baseline_dirs=args.baseline,
-                           split=args.split, device=args.device)
+                           split=args.split, device=args.device, eval_data=args.eval_data, pred_layout=args.pred_layout)
     except (DataError, FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -375,7 +410,7 @@ def _run_infer(args: argparse.Namespace) -> int:
     try:
         summary = infer(args.checkpoint, args.data, args.out, args.split, args.subset, args.depth, args.masks,
                         args.layout, args.temperature, args.top_k, args.top_p, args.seed, args.max_new_tokens,
-                        args.device, args.gt_face_counts, args.grow_boxes)
+                        args.device, args.gt_face_counts, args.grow_boxes, eval_data=args.eval_data)
     except (DataError, FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -404,7 +439,7 @@ def _run_baseline(args: argparse.Namespace) -> int:
 
     try:
         summary = baseline(args.data, args.out, args.split, args.subset, args.depth, args.masks, args.train_split,
-                           args.max_candidates, use_classes=not args.no_classes)
+                           args.max_candidates, use_classes=not args.no_classes, eval_data=args.eval_data)
     except (DataError, FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
