@@ -50,6 +50,7 @@ def test_imported_config_says_what_the_file_says(imported):
     assert model.decoder.wte.num_embeddings == SIZES["rows"] and model.decoder.vocab_size == 71
     assert model.decoder.wpe.num_embeddings == SIZES["latents"] + 1 + SIZES["max_seq_len"]
     assert (model.decoder.ln_f is not None) == pre_ln
+    assert model.full_config.tokenizer.order == "meto"  # the traversal the released models were trained on
 
 
 def test_teacher_forced_logits_equal_opt(imported):

@@ -370,6 +370,9 @@ def convert(sources: dict, cfg, tokenizer, build) -> tuple[object, dict, ImportR
     except (TypeError, ValueError) as e:
         raise WeightLoadError(f"the source's settings do not make a valid model config: {e}") from None
     cfg = dataclasses.replace(cfg, model=model_cfg)
+    if getattr(cfg.tokenizer, "order", None) is not None:  # the released models learned meto's face order
+        cfg = dataclasses.replace(cfg, tokenizer=dataclasses.replace(cfg.tokenizer, order="meto"))
+        report.setting("tokenizer.order", "meto", "the released EdgeRunner was trained on meto's traversal")
     init = build(cfg).state_dict()
     state = map_tensors(view, init, report, tokenizer.sep_id, dec_cfg)
     for key in init:
