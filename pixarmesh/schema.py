@@ -126,7 +126,7 @@ class ModelConfig:
     activation: Literal["gelu", "relu"] = param("gelu", "decoder feed-forward nonlinearity (OPT activation_function; the gate of a GEGLU)")
     vocab_pad_multiple: int = param(1, "decoder embedding and output rows padded up to a multiple of this (official: 64, 519 -> 576); padding ids are never generated under the grammar", check=">= 1")
     cond_norm: bool = param(False, "a LayerNorm after the decoder's condition projection (official projector: LN(Linear(64 -> width)))")
-    face_buckets: list[int] = param([], "prefix only: upper bounds of the face-count buckets (official [1000, 2000, 4000, 8000]: 0 unknown, 1: 1-1000, ..., 5: > 8000); empty: one row per count up to max_faces")
+    face_buckets: list[int] = param([], "prefix only: upper bounds of the face-count buckets (official [1000, 2000, 4000, 8000]: 0 unknown, 1: 1-1000, ..., 5: > 8000); empty: one row per count up to max_faces", check=">= 1")
     face_rows: int = param(0, "rows of the bucketed face-count table (official 10, rows past the last bucket unused); 0: len(face_buckets) + 2", check=">= 0")
     encoder_kv_norm: bool = param(True, "a LayerNorm on the point features inside the encoder's cross-attention, after the input LayerNorm (official: none)")
     encoder_out_norm: bool = param(True, "a LayerNorm before the encoder's output Linear (official EdgeRunner: none)")
@@ -144,8 +144,8 @@ class ModelConfig:
                 raise ValueError(f"{name}={getattr(self, name)} is not divisible by its heads ({heads})")
         if self.latent_dim % self.context_heads:
             raise ValueError(f"latent_dim={self.latent_dim} is not divisible by context_heads ({self.context_heads})")
-        if any(b <= a for a, b in zip(self.face_buckets, self.face_buckets[1:], strict=False)) or any(b < 1 for b in self.face_buckets):
-            raise ValueError(f"face_buckets must be positive and increasing, got {self.face_buckets}")
+        if any(b <= a for a, b in zip(self.face_buckets, self.face_buckets[1:], strict=False)):
+            raise ValueError(f"face_buckets must be increasing, got {self.face_buckets}")
         if self.face_rows and self.face_rows < len(self.face_buckets) + 2:
             raise ValueError(f"face_rows {self.face_rows} < len(face_buckets) + 2 = {len(self.face_buckets) + 2}")
 
