@@ -46,12 +46,16 @@ def inference_config(config_path: str | Path | None, data_root: str | Path, dept
 
 def load_inference_model(checkpoint: str | Path, data_root: str | Path, depth: str = "gt", masks: str = "gt",
                          device: str | None = None, overrides: list[str] | tuple[str, ...] = ()):
-    """(cfg, model in eval mode on `device`, tokenizer) of a checkpoint (`from_pretrained`, weights loaded strictly)."""
+    """(cfg, model in eval mode on `device`, tokenizer) of a checkpoint (`from_pretrained`, weights loaded strictly).
+
+    `data_root` is set as a path after loading, like `inference_config` does (the model does not depend on it).
+    """
     import torch
 
     from pixarmesh.models.pretrained import from_pretrained
 
     dev = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
     model = from_pretrained(checkpoint, device=dev, overrides=[
-        f"data.root={data_root}", f"data.depth={depth}", f"data.masks={masks}", "data.augment=false", *overrides])
+        f"data.depth={depth}", f"data.masks={masks}", "data.augment=false", *overrides])
+    model.full_config.data.root = str(data_root)
     return model.full_config, model, model.tokenizer
