@@ -255,7 +255,10 @@ class _Mapper:
         shapes = [self.view.shape(c) for c in canons]
         role = origins[0][0]
         self.report.consumed(role, [n for _, n in origins], shapes, action, key, detail)
-        self.out[key] = tensor
+        target = self.init[key]  # the built model's own tensor: written in place, so one copy is held
+        with torch.no_grad():
+            target.copy_(tensor)
+        self.out[key] = target
 
     def copy(self, key: str, canon: str, action: str = "renamed", fn=None, detail: str = "") -> None:
         t = self.view.get(canon)
@@ -274,14 +277,15 @@ class _Mapper:
             detail = f"source rows {skip}..{skip + want - 1}" + (f" ({what})" if what else "")
             self.put(key, [canon], t[:want], action, detail if action == "sliced" else "")
         else:
-            fill = self.init[key][have:].to(t.dtype)
+            fill = self.init[key][have:].clone()  # the model's own initial rows (put overwrites init in place)
             self.put(key, [canon], torch.cat([t, fill]), "padded",
                      f"rows {have}..{want - 1} new (not in the source){': ' + what if what else ''}")
 
 
 def map_tensors(view: CanonicalView, init: dict[str, torch.Tensor], report: ImportReport, sep_id: int,
                 dec_cfg: dict | None) -> dict[str, torch.Tensor]:
-    """The model state dict from the source (`init`: the freshly built model's, for new tensors and shapes)."""
+    """The model state dict from the source. `init`: the freshly built model's state dict, whose
+    tensors are overwritten in place (its values stay for new tensors and new rows)."""
     m = _Mapper(view, init, report)
     d = "model.decoder."
     pad_note = f"row {sep_id} is <sep>, the rest vocabulary padding, never generated"
