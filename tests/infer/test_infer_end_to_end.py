@@ -139,6 +139,7 @@ def test_overfit_model_reproduces_gt_meshes_and_boxes(overfit, tmp_path):
     name = next(iter(state))
     save_weights({**state, name: state[name] + 1e-3 * torch.ones_like(state[name])},
                  other / "checkpoints" / "last" / "model.safetensors")
+    (other / "checkpoints" / "last" / "meta.json").unlink()  # hand-made weights: no checksums to match
     assert pred.settings["weights_sha256"] == weights_sha256(run) != weights_sha256(other)
     with pytest.raises(ValueError, match=r"prediction.json was made with other settings: settings .*weights_sha256"):
         infer(str(other), str(root), str(out), gt_face_counts=True, max_new_tokens=CAP)
