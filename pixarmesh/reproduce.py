@@ -8,7 +8,9 @@ defines them:
 
 - object level: GT layout, GT masks, the aligned Depth Pro depth, on `test_obj_sub_100`;
 - scene level: predicted layout, Grounded-SAM masks, the aligned depth, on `test_scene`;
-- scene level with GT depth (the layout table's "GT Depth" row);
+- layout: predicted layout, GT masks, the aligned depth, on `test_scene`, and once more with GT
+  depth (the layout table's rows: the paper scores box IoU with GT instance masks, "to isolate
+  layout estimation from segmentation errors", and takes its "GT Depth" row the same way);
 
 each scored against the evaluation data (object level on the first, scene level on the others), and
 writes `OUT/table1.md`, `OUT/table1.tex` and `OUT/metrics.json` with the paper's numbers beside ours
@@ -44,7 +46,8 @@ PAPER = {
 SETTINGS = {
     "object": ("test_obj_sub_100", "pred", "gt", "gt", "object"),
     "scene": ("test_scene", "pred", "pred", "pred", "scene"),
-    "scene_gt_depth": ("test_scene", "gt", "pred", "pred", "scene"),
+    "layout": ("test_scene", "pred", "gt", "pred", "scene"),
+    "layout_gt_depth": ("test_scene", "gt", "gt", "pred", "scene"),
 }
 
 _COLUMNS = [  # (key, label, digits)
@@ -76,14 +79,14 @@ def _evaluate(pred: Path, data: str, eval_data: str, out: Path, cfg: EvalConfig,
 
 
 def _ours(runs: dict[str, dict]) -> dict:
-    o, s, g = runs["object"], runs["scene"], runs["scene_gt_depth"]
+    o, s, lay, g = runs["object"], runs["scene"], runs["layout"], runs["layout_gt_depth"]
 
     def scaled(x, k):
         return None if x is None else x * k
 
     return {"scene_cd": scaled(s["scene"]["cd"], 1e3), "scene_cd_s": scaled(s["scene"]["cd_s"], 1e3),
             "scene_f": s["scene"]["f_score"], "object_cd": scaled(o["object"]["cd"], 1e3),
-            "object_f": o["object"]["f_score"], "box_iou": scaled(s["layout"]["box_iou"], 100),
+            "object_f": o["object"]["f_score"], "box_iou": scaled(lay["layout"]["box_iou"], 100),
             "box_iou_gt_depth": scaled(g["layout"]["box_iou"], 100), "faces": s["faces_per_scene"],
             "vertices": s["vertices_per_scene"], "seconds": s["seconds_per_scene"]}
 
@@ -116,7 +119,7 @@ def _latex(rows: list[tuple[str, dict]], notes: list[str]) -> str:
 
 def reproduce_table1(checkpoint: str, data: str, eval_data: str, out: str | Path, cfg: EvalConfig | None = None,
                      device: str | None = None, max_new_tokens: int | None = None, split: str = "test") -> dict:
-    """Run the three inference settings and their evaluations; write the tables.
+    """Run the four inference settings (`SETTINGS`) and their evaluations; write the tables.
 
     Returns metrics.json's content plus `table` (table1.md's text). `cfg` None: the paper's protocol.
     """

@@ -44,7 +44,14 @@ def test_reproduce_table1_fills_every_row_names_gt_inputs_protocol_and_resumes(p
     assert m["protocol"]["points_per_mesh"] == 400
     assert m["inputs"]["object"] == {"depth": "pred", "masks": "gt", "layout": "gt", "source": "eval-data",
                                      "eval_data": str(ed)}
-    assert m["inputs"]["scene"]["masks"] == "pred" and m["inputs"]["scene_gt_depth"]["depth"] == "gt"
+    assert m["inputs"]["scene"]["masks"] == "pred"
+    # the layout table's box IoU comes from GT-mask runs (paper: "we use ground-truth instance masks"),
+    # with the aligned depth and with GT depth; Table 1's scene columns from the Grounded-SAM run
+    assert m["inputs"]["layout"]["masks"] == "gt" and m["inputs"]["layout"]["depth"] == "pred"
+    assert m["inputs"]["layout_gt_depth"] == {"depth": "gt", "masks": "gt", "layout": "pred"}
+    assert m["ours"]["box_iou"] == pytest.approx(100 * m["runs"]["layout"]["layout"]["box_iou"])
+    assert m["ours"]["box_iou_gt_depth"] == pytest.approx(100 * m["runs"]["layout_gt_depth"]["layout"]["box_iou"])
+    assert m["ours"]["scene_f"] == pytest.approx(m["runs"]["scene"]["scene"]["f_score"])
     assert m["difference"]["object_f"] == pytest.approx(m["ours"]["object_f"] - 82.27)
     assert m["ours"]["object_f"] == pytest.approx(m["runs"]["object"]["object"]["f_score"])
     assert m["runs"]["object"]["protocol"]["gt_source"] == str(ed)
