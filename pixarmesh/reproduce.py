@@ -14,9 +14,10 @@ defines them:
 
 each scored against the evaluation data (object level on the first, scene level on the others), and
 writes `OUT/table1.md`, `OUT/table1.tex` and `OUT/metrics.json` with the paper's numbers beside ours
-and the difference. Inference resumes image by image; an evaluation is reused when its predictions
-and protocol are unchanged (`OUT/eval_*/stamp.json`). The protocol is `cfg` (the paper's by
-default); a reduced one is stated in the tables. One process on one device.
+and the difference. Inference resumes image by image; an evaluation is reused while its predictions,
+protocol, packed dataset, split and evaluation-data files are unchanged (`OUT/eval_*/stamp.json`).
+The protocol is `cfg` (the paper's by default); a reduced one is stated in the tables. One process
+on one device.
 """
 
 from __future__ import annotations
@@ -64,16 +65,31 @@ def _predictions_digest(folder: Path) -> str:
     return h.hexdigest()
 
 
-def _evaluate(pred: Path, data: str, eval_data: str, out: Path, cfg: EvalConfig, level: str, device) -> dict:
-    """The eval summary of one inference run at one level, reused when predictions and protocol are unchanged."""
+def _files_digest(folder: Path) -> str:
+    """Digest of every file's relative path, size and modification time under `folder` (no content read)."""
+    h = hashlib.sha256()
+    for p in sorted(q for q in folder.rglob("*") if q.is_file()):
+        st = p.stat()
+        h.update(f"{p.relative_to(folder)}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
+    return h.hexdigest()
+
+
+def _evaluate(pred: Path, data: str, eval_data: str, out: Path, cfg: EvalConfig, level: str, device,
+              split: str = "test") -> dict:
+    """The eval summary of one inference run at one level, reused while its inputs are unchanged: the
+    predictions, the protocol, the packed dataset and split, and the evaluation-data files (a GT file
+    added, replaced or removed makes it run again)."""
     from pixarmesh.eval.report import run_eval
 
-    stamp = {"predictions": _predictions_digest(pred), "protocol": dataclasses.asdict(cfg),
-             "eval_data": str(eval_data), "level": level}
+    stamp = {"predictions": _predictions_digest(pred), "protocol": dataclasses.asdict(cfg), "data": str(data),
+             "split": split, "eval_data": str(eval_data), "eval_data_files": _files_digest(Path(eval_data)),
+             "level": level}
     if (out / "stamp.json").is_file() and (out / "metrics.json").is_file():
         if json.loads((out / "stamp.json").read_text()) == stamp:
             return json.loads((out / "metrics.json").read_text())
-    metrics = run_eval([pred], data, out, cfg, device=device, progress=False, eval_data=eval_data, levels=(level,))
+        (out / "stamp.json").unlink()  # stale: never left beside metrics it did not produce
+    metrics = run_eval([pred], data, out, cfg, split=split, device=device, progress=False, eval_data=eval_data,
+                       levels=(level,))
     atomic_write_text(out / "stamp.json", json.dumps(stamp, indent=1))
     return {k: v for k, v in metrics.items() if k != "table"}
 
@@ -136,7 +152,7 @@ def reproduce_table1(checkpoint: str, data: str, eval_data: str, out: str | Path
         pred = out / f"infer_{name}"
         infer(checkpoint, data, str(pred), split, str(Path(eval_data) / f"{subset}.jsonl"), depth, masks, layout,
               max_new_tokens=max_new_tokens, device=device, eval_data=eval_data)
-        runs[name] = _evaluate(pred, data, eval_data, out / f"eval_{name}", cfg, level, device)
+        runs[name] = _evaluate(pred, data, eval_data, out / f"eval_{name}", cfg, level, device, split)
     ours, paper = _ours(runs), PAPER[tokenizer]
     rows = table1_rows(ours, paper, f"PixARMesh-{'EdgeRunner' if tokenizer == 'edgerunner' else 'BPT'}")
     reduced = cfg != EvalConfig()

@@ -64,3 +64,33 @@ def test_reproduce_table1_fills_every_row_names_gt_inputs_protocol_and_resumes(p
     assert again["ours"] == res["ours"]
     assert (out / "eval_scene" / "metrics.json").stat().st_mtime_ns == stamp  # the evaluation was reused
     assert json.loads((out / "infer_scene" / "summary.json").read_text())["images"]["skipped"] == 1
+
+
+def test_an_evaluation_is_redone_when_the_eval_data_or_the_split_change(tmp_path, monkeypatch):
+    # a stale reuse would report the old metrics (and the old "NOT scored for ... missing" line) after
+    # a GT file is fixed; the split the predictions were made on is the split scored
+    import pixarmesh.eval.report as report
+    from pixarmesh.reproduce import _evaluate
+
+    calls = []
+
+    def fake_run_eval(preds, data, out, cfg, **kw):
+        calls.append(kw["split"])
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "metrics.json").write_text(json.dumps({"n": len(calls)}))
+        return {"n": len(calls), "table": ""}
+
+    monkeypatch.setattr(report, "run_eval", fake_run_eval)
+    pred, ed, out = tmp_path / "pred", tmp_path / "released", tmp_path / "eval"
+    (pred / "a").mkdir(parents=True)
+    (pred / "a" / "prediction.json").write_text("{}")
+    (ed / "ar-eval-gt-undecimated" / "bboxes").mkdir(parents=True)
+    box = ed / "ar-eval-gt-undecimated" / "bboxes" / "a.npz"
+    box.write_bytes(b"x")
+    args = ("data", str(ed), out, EvalConfig(), "scene", None)
+    assert _evaluate(pred, *args) == {"n": 1}
+    assert _evaluate(pred, *args) == {"n": 1}  # unchanged: reused
+    box.unlink()
+    assert _evaluate(pred, *args) == {"n": 2}  # a GT file removed: scored again
+    assert _evaluate(pred, *args, split="val") == {"n": 3}
+    assert calls == ["test", "test", "val"]
