@@ -191,7 +191,9 @@ def _view_official(pred: OfficialImage, gt: list[GTObject]) -> _View:
         mesh = pred.objects.get(g.position)
         if isinstance(mesh, str):
             failures["object file unreadable"] += 1
-        elif mesh is not None:
+        elif mesh is None:
+            failures["no object file"] += 1
+        else:
             objects[g.inst_id] = mesh
     return _View(objects, failures, pred.scene or [], "official", None, None)
 

@@ -14,7 +14,8 @@ A folder in this layout holds, flat:
                           are applied (the official composer writes none) and geometries are taken in
                           node-name order, numbers compared as numbers (`obj_2` before `obj_10`).
 
-Coverage counts the GT objects that have an object file (a folder of scene files alone covers none).
+Coverage counts the GT objects that have an object file (a folder of scene files alone covers none);
+a GT object without one is a failure, counted in `failures` as "no object file".
 The official code writes the object files with `scripts/infer.py --run-type obj` and the scene files
 with `scripts/compose_scene.py` (into `scenes/`); both kinds may sit in one folder. Other names are
 ignored (the official `{uid}_{obj}_pose.npz` files, for instance). `write_official_layout` writes a

@@ -83,7 +83,8 @@ def test_our_layout_and_the_official_layout_score_identically(toy_world, eval_da
         assert _get(official, key) == pytest.approx(_get(ours, key), rel=1e-6, abs=1e-9), key
     assert ours["object"]["failed"] == 1 and ours["object"]["f_score"] < 90  # not a trivial perfect score
     assert ours["protocol"]["box_iou"] == official["protocol"]["box_iou"] == "aligned"
-    assert official["protocol"]["pred_layout"] == "official" and official["failures"] == {}
+    assert official["protocol"]["pred_layout"] == "official"
+    assert official["failures"] == {"no object file": 1}  # the failed object's missing file is named
     assert ours["failures"] == {"hit the token cap": 1}
 
 
