@@ -44,7 +44,14 @@ def test_reproduce_table1_fills_every_row_names_gt_inputs_protocol_and_resumes(p
     assert m["protocol"]["points_per_mesh"] == 400
     assert m["inputs"]["object"] == {"depth": "pred", "masks": "gt", "layout": "gt", "source": "eval-data",
                                      "eval_data": str(ed)}
-    assert m["inputs"]["scene"]["masks"] == "pred" and m["inputs"]["scene_gt_depth"]["depth"] == "gt"
+    assert m["inputs"]["scene"]["masks"] == "pred"
+    # the layout table's box IoU comes from GT-mask runs (paper: "we use ground-truth instance masks"),
+    # with the aligned depth and with GT depth; Table 1's scene columns from the Grounded-SAM run
+    assert m["inputs"]["layout"]["masks"] == "gt" and m["inputs"]["layout"]["depth"] == "pred"
+    assert m["inputs"]["layout_gt_depth"] == {"depth": "gt", "masks": "gt", "layout": "pred"}
+    assert m["ours"]["box_iou"] == pytest.approx(100 * m["runs"]["layout"]["layout"]["box_iou"])
+    assert m["ours"]["box_iou_gt_depth"] == pytest.approx(100 * m["runs"]["layout_gt_depth"]["layout"]["box_iou"])
+    assert m["ours"]["scene_f"] == pytest.approx(m["runs"]["scene"]["scene"]["f_score"])
     assert m["difference"]["object_f"] == pytest.approx(m["ours"]["object_f"] - 82.27)
     assert m["ours"]["object_f"] == pytest.approx(m["runs"]["object"]["object"]["f_score"])
     assert m["runs"]["object"]["protocol"]["gt_source"] == str(ed)
@@ -57,3 +64,33 @@ def test_reproduce_table1_fills_every_row_names_gt_inputs_protocol_and_resumes(p
     assert again["ours"] == res["ours"]
     assert (out / "eval_scene" / "metrics.json").stat().st_mtime_ns == stamp  # the evaluation was reused
     assert json.loads((out / "infer_scene" / "summary.json").read_text())["images"]["skipped"] == 1
+
+
+def test_an_evaluation_is_redone_when_the_eval_data_or_the_split_change(tmp_path, monkeypatch):
+    # a stale reuse would report the old metrics (and the old "NOT scored for ... missing" line) after
+    # a GT file is fixed; the split the predictions were made on is the split scored
+    import pixarmesh.eval.report as report
+    from pixarmesh.reproduce import _evaluate
+
+    calls = []
+
+    def fake_run_eval(preds, data, out, cfg, **kw):
+        calls.append(kw["split"])
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "metrics.json").write_text(json.dumps({"n": len(calls)}))
+        return {"n": len(calls), "table": ""}
+
+    monkeypatch.setattr(report, "run_eval", fake_run_eval)
+    pred, ed, out = tmp_path / "pred", tmp_path / "released", tmp_path / "eval"
+    (pred / "a").mkdir(parents=True)
+    (pred / "a" / "prediction.json").write_text("{}")
+    (ed / "ar-eval-gt-undecimated" / "bboxes").mkdir(parents=True)
+    box = ed / "ar-eval-gt-undecimated" / "bboxes" / "a.npz"
+    box.write_bytes(b"x")
+    args = ("data", str(ed), out, EvalConfig(), "scene", None)
+    assert _evaluate(pred, *args) == {"n": 1}
+    assert _evaluate(pred, *args) == {"n": 1}  # unchanged: reused
+    box.unlink()
+    assert _evaluate(pred, *args) == {"n": 2}  # a GT file removed: scored again
+    assert _evaluate(pred, *args, split="val") == {"n": 3}
+    assert calls == ["test", "test", "val"]
