@@ -10,7 +10,9 @@ may not write, a missing device; an `OSError` about a path; a `ValueError` from 
 prints one line, `error: <message>`, and exits with code 2, from any subcommand. A `_run_<name>`
 function therefore catches nothing: it lets the layer's error through, or raises `UserError` itself.
 Anything else is a bug and keeps its traceback. A `--device` option is checked here before the
-subcommand runs. Path options are plain strings (`type=str`), never parsed as YAML.
+subcommand runs. Path options are plain strings (`type=str`), never parsed as YAML. A command line
+argparse rejects (an unknown option, a missing argument) takes the same path: one line naming the
+command and the problem, exit code 2.
 """
 
 from __future__ import annotations
@@ -22,8 +24,19 @@ import sys
 from pixarmesh.errors import DeviceError, UserError
 
 
+class CommandLineError(UserError):
+    """A command line argparse rejects."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with its usage errors raised as `CommandLineError` (subparsers inherit the class)."""
+
+    def error(self, message: str):
+        raise CommandLineError(f"{self.prog}: {message} (see {self.prog} --help)")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="pixarmesh",
         description="PixARMesh: single-image scene reconstruction as autoregressive pose + mesh tokens.",
     )
@@ -149,6 +162,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="run dir to write: config.yaml, checkpoints/last/model.safetensors, import_report.json")
     p.add_argument("--config", default=None, help="base config for what the weights do not fix (data, tokenizer, image encoder; default: the schema's paper settings)")
     p.add_argument("overrides", nargs="*", help="section.key=value overrides of the base config")
+    _add_overwrite_arg(p)
     p.set_defaults(func=_run_import_weights)
 
     p = sub.add_parser("baseline", help="reference baseline: class mean box at the observed centroid holding the class medoid mesh")
@@ -404,15 +418,10 @@ def _run_infer(args: argparse.Namespace) -> int:
 
 
 def _run_import_weights(args: argparse.Namespace) -> int:
-    from pixarmesh.config import ConfigError
     from pixarmesh.models.convert import REPORT, import_weights
-    from pixarmesh.models.weights import WeightLoadError
 
-    try:
-        report = import_weights(args.variant, args.src, args.out, encoder=args.encoder, config=args.config,
-                                overrides=args.overrides + [f"train.run_dir={args.out}"])
-    except (WeightLoadError, ConfigError, FileNotFoundError) as e:
-        raise UsageError(str(e)) from None
+    report = import_weights(args.variant, args.src, args.out, encoder=args.encoder, config=args.config,
+                            overrides=args.overrides + [f"train.run_dir={args.out}"], overwrite=args.overwrite)
     print(report.summary())
     print(f"wrote {args.out}/config.yaml, {args.out}/checkpoints/last/model.safetensors, {args.out}/{REPORT}")
     return 0
@@ -465,11 +474,11 @@ def check_device(device: str | None) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
-    if not getattr(args, "func", None):
-        parser.print_help()
-        return 0
     try:
+        args = parser.parse_args(argv)
+        if not getattr(args, "func", None):
+            parser.print_help()
+            return 0
         check_device(getattr(args, "device", None))
         return int(args.func(args) or 0)
     except EXPECTED_ERRORS as e:

@@ -53,21 +53,27 @@ def convert_sources(variant: str, sources: dict[str, Source], cfg, device: str |
 
 
 def import_weights(variant: str, src: str | Path, out: str | Path, encoder: str | Path | None = None,
-                   config: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()) -> ImportReport:
+                   config: str | Path | None = None, overrides: list[str] | tuple[str, ...] = (),
+                   overwrite: bool = False) -> ImportReport:
     """Convert `src` (+ `encoder`) into the run dir `out`; `config` + `overrides`: the base config
-    (data, tokenizer, image encoder; default: the schema's paper settings). Returns the report."""
+    (data, tokenizer, image encoder; default: the schema's paper settings). Returns the report.
+
+    `out` may be new, empty, or an earlier import's folder; a non-empty folder it did not write is
+    refused unless `overwrite`, and even then only the import's own entries are replaced
+    (`pixarmesh.io.atomic_output_dir`)."""
     from pixarmesh.config import load_config, save_config
-    from pixarmesh.io import atomic_dir
+    from pixarmesh.io import atomic_output_dir, check_output_dir
     from pixarmesh.models.weights import WEIGHTS, save_weights
 
     if variant not in VARIANTS:
         raise WeightLoadError(f"unknown variant {variant!r}; known: {', '.join(VARIANTS)}")
+    check_output_dir(out, "import-weights", overwrite)  # before the conversion, which takes minutes at paper size
     sources = {"decoder": open_source(src)}
     if encoder is not None:
         sources["encoder"] = open_source(encoder)
     base = load_config(config, list(overrides))
     cfg, state, report = convert_sources(variant, sources, base)  # every model key, shapes checked (report.check)
-    with atomic_dir(out) as tmp:
+    with atomic_output_dir(out, "import-weights", overwrite) as tmp:
         save_config(cfg, tmp / "config.yaml")
         save_weights(state, tmp / "checkpoints" / "last" / WEIGHTS)
         report.write(tmp / REPORT)
