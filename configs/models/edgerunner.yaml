@@ -6,6 +6,7 @@
 tokenizer:
   name: edgerunner
   resolution: 512
+  order: meto  # EdgeRunner's own traversal: the streams the released base was trained on
 model:
   conditioning: prefix
   max_seq_len: 40970
