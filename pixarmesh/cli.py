@@ -124,9 +124,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_run_infer)
 
     p = sub.add_parser("import-weights", help="convert released weights (Hugging Face layout or hub id) into a run dir that infer, train.init_from and from_pretrained load")
-    p.add_argument("variant", choices=("edgerunner",), help="which released model family")
+    p.add_argument("variant", choices=("edgerunner", "bpt"), help="which released model family")
     p.add_argument("src", help="checkpoint folder (config.json + model.safetensors / shards / pytorch_model.bin), file, or hub id in the local cache")
-    p.add_argument("--encoder", default=None, help="the base pair's point-encoder folder or hub id (e.g. zx1239856/edgerunner-pc-encoder)")
+    p.add_argument("--encoder", default=None, help="the base pair's point-encoder folder or hub id (e.g. zx1239856/edgerunner-pc-encoder, zx1239856/miche-encoder-bpt)")
     p.add_argument("--out", required=True, help="run dir to write: config.yaml, checkpoints/last/model.safetensors, import_report.json")
     p.add_argument("--config", default=None, help="base config for what the weights do not fix (data, tokenizer, image encoder; default: the schema's paper settings)")
     p.add_argument("overrides", nargs="*", help="section.key=value overrides of the base config")

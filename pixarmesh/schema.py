@@ -131,9 +131,21 @@ class ModelConfig:
     uv_frame: Literal["padded", "official_inference"] = param("padded", "inference uv: on the padded image, or the released inference's (pixel + 0.5) / unpadded size (what its numbers were produced with)")
     decode_constraint: Literal["grammar", "official"] = param("grammar", "inference decoding: the tokenizer's grammar, or the released EdgeRunner's (unconstrained 25-token layout, then its counter constraint on the mesh)")
     mesh_cleanup: Literal["grid", "official"] = param("grid", "decoded-mesh clean-up: the tokenizer's grid-cell merge, or the released one's (merge equal vertices, drop duplicate faces, consistent winding)")
+    # Switches of the released BPT model (x-transformers 1.26.6 decoder, Michelangelo encoder;
+    # configs/models/bpt.yaml sets its values, official-weights.md §3.3, §3.4).
+    head_dim: int = param(0, "decoder attention channels per head (0: n_embd / n_head; x-transformers' default is 64 at any width)")
+    attn_qk_norm_scale: float | None = param(None, "decoder attention logits: null q.k / sqrt(head_dim); a number s: cosine similarity x s (l2-normalised q and k per head, official BPT 10), self and cross")
+    cross_mem_kv: int = param(0, "learned memory key/values per head in front of the condition's in every cross-attention (official BPT 4; l2-normalised like the keys under qk-norm); self-attention has none")
+    attn_bias: bool = param(True, "biases on the decoder's attention projections (official BPT: none)")
+    lm_head_bias: bool = param(False, "a bias on the decoder's output head (official BPT: yes)")
+    cond_head_proj: bool = param(False, "the first latent (Michelangelo's shape embedding) gets its own projection to the decoder width, the rest cond_proj (official BPT)")
+    fourier_include_pi: bool = param(True, "point-embedding frequencies 2^k * pi (EdgeRunner) or 2^k (Michelangelo, official BPT)")
+    encoder_ff: Literal["geglu", "gelu"] = param("geglu", "point-encoder feed-forward: GEGLU, or a plain GELU MLP (Michelangelo, official BPT), both encoder_ff_ratio wide")
+    latent_proj: bool = param(True, "a Linear(encoder_width -> latent_dim) after the encoder; off: the latents are the encoder's output (official BPT, latent_dim = encoder_width = 768)")
+    context_skip_first: bool = param(False, "the context aggregator leaves latent 0 as it is and aggregates latents 1.. over the scene's latents 1.. (official BPT: the shape embedding is not aggregated)")
 
     def validate(self) -> None:
-        for name in ("encoder_width", "n_embd"):
+        for name in ("encoder_width",) + (() if self.head_dim else ("n_embd",)):
             heads = self.encoder_heads if name == "encoder_width" else self.n_head
             if getattr(self, name) % heads:
                 raise ValueError(f"{name}={getattr(self, name)} is not divisible by its heads ({heads})")
@@ -145,6 +157,12 @@ class ModelConfig:
             raise ValueError(f"vocab_pad_multiple must be >= 1, got {self.vocab_pad_multiple}")
         if any(b <= a for a, b in zip(self.face_buckets, self.face_buckets[1:], strict=False)) or any(b < 1 for b in self.face_buckets):
             raise ValueError(f"face_buckets must be positive and increasing, got {self.face_buckets}")
+        if not self.latent_proj and self.latent_dim != self.encoder_width:
+            raise ValueError(f"latent_proj is off: latent_dim ({self.latent_dim}) must equal encoder_width ({self.encoder_width})")
+        if self.cross_mem_kv and self.conditioning != "cross_attention":
+            raise ValueError(f"cross_mem_kv={self.cross_mem_kv} needs conditioning: cross_attention")
+        if self.cross_mem_kv < 0 or self.head_dim < 0:
+            raise ValueError(f"cross_mem_kv and head_dim must be >= 0, got {self.cross_mem_kv} and {self.head_dim}")
         if self.face_rows and self.face_rows < len(self.face_buckets) + 2:
             raise ValueError(f"face_rows {self.face_rows} < len(face_buckets) + 2 = {len(self.face_buckets) + 2}")
 

@@ -19,6 +19,19 @@ size. Its switches cover both this project's design and the released EdgeRunner 
   logits cover every row, generation masks the padding ids;
 - ``cond_norm``: LN(Linear(latent_dim -> width)) as the condition projection.
 
+and the released BPT (x-transformers 1.26.6 ``Decoder``, official-weights.md §3.3):
+
+- ``attn_qk_norm_scale``: cosine-similarity attention, l2-normalised q and k per head times a fixed
+  scale (10), in self- and cross-attention (`attend`, the one attention kernel);
+- ``cross_mem_kv``: learned key/values per head in front of the condition's, in cross-attention only;
+- ``attn_bias`` (none on q/k/v/out), ``lm_head_bias`` (a biased head), ``head_dim`` (64 at any width);
+- ``cond_head_proj``: latent 0 (Michelangelo's shape embedding) has its own projection.
+
+BPT's learned start vector and its block/offset/special-block vectors are not modules: the importer
+folds them exactly into the ``<bos>`` row and the id-range rows of ``wte``, with ``wpe[0] = 0`` and
+``wpe[p] = abs_pos_emb[p - 1]`` (see `pixarmesh.models.convert.bpt`), so one embedding path serves
+both variants and the KV cache carries nothing extra.
+
 Face-count conditioning (prefix variant only): index 0 means "unknown". Without ``face_buckets``,
 index n (1..max_faces) is a target of n faces (larger counts clamp to max_faces); with them, a count
 n > 0 goes to bucket 1 + #{bounds < n} (the official table: 1: 1-1000, ..., 5: > 8000). At
@@ -35,7 +48,8 @@ targets, mesh = MESH or EOS targets, PAD/BOS never count).
 
 Incremental decoding: ``prefill(tokens, cond)`` runs the prefix and first tokens and returns a
 ``KVCache``; ``step(token, cache)`` appends one token per row. ``KVCache.keep(rows)`` drops finished
-rows, so they stop costing work. The cache is stored in the dtype the attention computes in (bf16
+rows, so they stop costing work. Keys are cached l2-normalised under qk-norm, and the cross-attention
+K/V cached once per layer include the memory K/V. The cache is stored in the dtype the attention computes in (bf16
 under bf16 autocast) and grows on demand, so its memory follows the tokens actually generated.
 """
 
@@ -127,64 +141,98 @@ class KVCache:
 # --------------------------------------------------------------------------------------------------
 
 
+def _heads(z: torch.Tensor, n_head: int) -> torch.Tensor:
+    """(B, T, H * hd) -> (B, H, T, hd)."""
+    b, t, _ = z.shape
+    return z.view(b, t, n_head, -1).transpose(1, 2)
+
+
+def attend(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, qk_scale: float | None = None,
+           causal: bool = False, mask: torch.Tensor | None = None, dropout: float = 0.0) -> torch.Tensor:
+    """Attention of (B, H, T, hd) queries over (B, H, S, hd) keys/values, the one kernel of the decoder.
+
+    `qk_scale` None: softmax(q k^T / sqrt(hd)); a number s: keys arrive l2-normalised (the callers
+    normalise them before caching) and the queries are normalised here, so the logits are s times the
+    cosine similarity (x-transformers' ``attn_qk_norm``).
+    """
+    scale = None
+    if qk_scale is not None:
+        q, scale = F.normalize(q, dim=-1), qk_scale
+    return F.scaled_dot_product_attention(q, k, v, attn_mask=mask, is_causal=causal, dropout_p=dropout, scale=scale)
+
+
 class SelfAttention(nn.Module):
-    def __init__(self, d: int, n_head: int, dropout: float):
+    """Causal multi-head self-attention over the tokens (and the prefix), with the KV cache."""
+
+    def __init__(self, d: int, n_head: int, head_dim: int, dropout: float, bias: bool = True,
+                 qk_scale: float | None = None):
         super().__init__()
-        self.n_head = n_head
-        self.qkv = nn.Linear(d, 3 * d)
-        self.proj = nn.Linear(d, d)
+        self.n_head, self.inner, self.qk_scale = n_head, n_head * head_dim, qk_scale
+        self.qkv = nn.Linear(d, 3 * self.inner, bias=bias)
+        self.proj = nn.Linear(self.inner, d, bias=bias)
         self.dropout = dropout
 
     def forward(self, x: torch.Tensor, cache: KVCache | None = None, layer: int = 0) -> torch.Tensor:
-        b, t, d = x.shape  # (B, T, C)
-        q, k, v = self.qkv(x).split(d, dim=2)
-        q, k, v = (z.view(b, t, self.n_head, d // self.n_head).transpose(1, 2) for z in (q, k, v))  # (B, H, T, hd)
+        b, t, _ = x.shape  # (B, T, C)
+        q, k, v = (_heads(z, self.n_head) for z in self.qkv(x).split(self.inner, dim=2))  # (B, H, T, hd)
+        if self.qk_scale is not None:
+            k = F.normalize(k, dim=-1)  # cached normalised: every later step reuses them as they are
         p = self.dropout if self.training else 0.0
         if cache is None:
-            y = F.scaled_dot_product_attention(q, k, v, is_causal=True, dropout_p=p)
+            y = attend(q, k, v, self.qk_scale, causal=True, dropout=p)
         else:
             start = cache.length
             k_all, v_all = cache.write(layer, k, v)  # (B, H, S, hd)
             if t == 1:  # one new token sees everything before it
-                y = F.scaled_dot_product_attention(q, k_all, v_all)
+                y = attend(q, k_all, v_all, self.qk_scale)
             elif start == 0:
-                y = F.scaled_dot_product_attention(q, k_all, v_all, is_causal=True)
+                y = attend(q, k_all, v_all, self.qk_scale, causal=True)
             else:  # several new tokens after a filled cache: causal mask offset by `start`
                 mask = torch.ones(t, start + t, dtype=torch.bool, device=x.device).tril(start)
-                y = F.scaled_dot_product_attention(q, k_all, v_all, attn_mask=mask)
-        y = y.transpose(1, 2).reshape(b, t, d)  # (B, T, C)
-        return self.proj(y)
+                y = attend(q, k_all, v_all, self.qk_scale, mask=mask)
+        return self.proj(y.transpose(1, 2).reshape(b, t, self.inner))
 
 
 class CrossAttention(nn.Module):
-    """Queries from the tokens, keys/values from the condition (already at the decoder width)."""
+    """Queries from the tokens, keys/values from the condition (already at the decoder width), with
+    `mem_kv` learned key/values per head in front of the condition's (no mask: every query sees them)."""
 
-    def __init__(self, d: int, n_head: int, dropout: float):
+    def __init__(self, d: int, n_head: int, head_dim: int, dropout: float, bias: bool = True,
+                 qk_scale: float | None = None, mem_kv: int = 0):
         super().__init__()
-        self.n_head = n_head
-        self.q = nn.Linear(d, d)
-        self.kv = nn.Linear(d, 2 * d)
-        self.proj = nn.Linear(d, d)
+        self.n_head, self.inner, self.qk_scale = n_head, n_head * head_dim, qk_scale
+        self.q = nn.Linear(d, self.inner, bias=bias)
+        self.kv = nn.Linear(d, 2 * self.inner, bias=bias)
+        self.proj = nn.Linear(self.inner, d, bias=bias)
+        self.mem_k = self.mem_v = None
+        if mem_kv:
+            self.mem_k = nn.Parameter(torch.randn(n_head, mem_kv, head_dim))
+            self.mem_v = nn.Parameter(torch.randn(n_head, mem_kv, head_dim))
         self.dropout = dropout
 
     def cond_kv(self, cond: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        b, s, d = cond.shape  # (B, L, C)
-        k, v = self.kv(cond).split(d, dim=2)
-        return tuple(z.view(b, s, self.n_head, d // self.n_head).transpose(1, 2) for z in (k, v))  # (B, H, L, hd)
+        """(B, L, C) condition -> keys, values (B, H, M + L, hd): memory first, keys normalised under qk-norm."""
+        k, v = (_heads(z, self.n_head) for z in self.kv(cond).split(self.inner, dim=2))  # (B, H, L, hd)
+        if self.mem_k is not None:
+            b = cond.shape[0]
+            k = torch.cat([self.mem_k.to(k.dtype).expand(b, -1, -1, -1), k], dim=2)
+            v = torch.cat([self.mem_v.to(v.dtype).expand(b, -1, -1, -1), v], dim=2)
+        if self.qk_scale is not None:
+            k = F.normalize(k, dim=-1)
+        return k, v
 
     def forward(self, x: torch.Tensor, cond: torch.Tensor | None, cache: KVCache | None = None,
                 layer: int = 0) -> torch.Tensor:
-        b, t, d = x.shape
+        b, t, _ = x.shape
         if cache is not None and cache.cross[layer] is not None:
             k, v = cache.cross[layer]
         else:
             k, v = self.cond_kv(cond)
             if cache is not None:
                 cache.cross[layer] = (k, v)
-        q = self.q(x).view(b, t, self.n_head, d // self.n_head).transpose(1, 2)  # (B, H, T, hd)
-        p = self.dropout if self.training else 0.0
-        y = F.scaled_dot_product_attention(q, k, v, dropout_p=p)
-        return self.proj(y.transpose(1, 2).reshape(b, t, d))
+        q = _heads(self.q(x), self.n_head)  # (B, H, T, hd)
+        y = attend(q, k, v, self.qk_scale, dropout=self.dropout if self.training else 0.0)
+        return self.proj(y.transpose(1, 2).reshape(b, t, self.inner))
 
 
 class MLP(nn.Module):
@@ -217,12 +265,13 @@ class Block(nn.Module):
         super().__init__()
         d = cfg.n_embd
         self.post = cfg.norm_position == "post"
+        hd, bias, qk = cfg.head_dim or d // cfg.n_head, cfg.attn_bias, cfg.attn_qk_norm_scale
         self.ln_1 = nn.LayerNorm(d)
-        self.attn = SelfAttention(d, cfg.n_head, cfg.dropout)
+        self.attn = SelfAttention(d, cfg.n_head, hd, cfg.dropout, bias, qk)
         self.cross = None
         if cfg.conditioning == "cross_attention":
             self.ln_c = nn.LayerNorm(d)
-            self.cross = CrossAttention(d, cfg.n_head, cfg.dropout)
+            self.cross = CrossAttention(d, cfg.n_head, hd, cfg.dropout, bias, qk, cfg.cross_mem_kv)
         self.ln_2 = nn.LayerNorm(d)
         self.mlp = MLP(d, cfg.mlp, cfg.activation, cfg.mlp_ratio, cfg.dropout)
         self.drop = nn.Dropout(cfg.dropout)
@@ -292,6 +341,7 @@ class Decoder(nn.Module):
         self.wte = nn.Embedding(rows, d)
         self.wpe = nn.Embedding(self.prefix_len + cfg.max_seq_len, d)
         self.cond_proj = nn.Linear(cfg.latent_dim, d)
+        self.cond_head_proj = nn.Linear(cfg.latent_dim, d) if cfg.cond_head_proj else None
         self.cond_norm = nn.LayerNorm(d) if cfg.cond_norm else None
         self.face_emb = None
         if cfg.conditioning == "prefix":
@@ -301,10 +351,10 @@ class Decoder(nn.Module):
         self.drop = nn.Dropout(cfg.dropout)
         self.blocks = nn.ModuleList(Block(cfg) for _ in range(cfg.n_layer))
         self.ln_f = nn.LayerNorm(d) if cfg.final_norm else None
-        self.lm_head = nn.Linear(d, rows, bias=False)
+        self.lm_head = nn.Linear(d, rows, bias=cfg.lm_head_bias)
         self.apply(self._init_weights)
         for name, p in self.named_parameters():  # GPT-2: scale residual projections by depth
-            if name.endswith("proj.weight") and "cond_proj" not in name:
+            if name.endswith("proj.weight") and not name.startswith("cond_"):
                 nn.init.normal_(p, mean=0.0, std=0.02 / math.sqrt(2 * cfg.n_layer))
 
     @staticmethod
@@ -351,8 +401,11 @@ class Decoder(nn.Module):
         return idx
 
     def project_condition(self, cond: torch.Tensor) -> torch.Tensor:
-        """Latents (B, L, latent_dim) -> decoder width (B, L, C): Linear [+ LayerNorm]."""
+        """Latents (B, L, latent_dim) -> decoder width (B, L, C): Linear [+ LayerNorm]; with
+        `cond_head_proj` latent 0 goes through its own Linear."""
         z = self.cond_proj(cond)
+        if self.cond_head_proj is not None:
+            z = torch.cat([self.cond_head_proj(cond[:, :1]), z[:, 1:]], dim=1)
         return self.cond_norm(z) if self.cond_norm is not None else z
 
     def _embed(self, tokens: torch.Tensor, cond: torch.Tensor, num_faces, start: int,

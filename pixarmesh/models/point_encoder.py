@@ -13,6 +13,12 @@ a GEGLU feed-forward, optional self-attention layers follow (0 EdgeRunner, 8 BPT
 The encoder takes the ``model`` config section; `model.encoder_kv_norm` and `model.encoder_out_norm`
 drop the cross-attention's LayerNorm on the points and the output LayerNorm (the released
 EdgeRunner encoder has neither: one LayerNorm on the point features in all).
+
+The released BPT encoder (Michelangelo's perceiver, official-weights.md §3.4) is the same tree under
+four more switches: `model.fourier_include_pi` off (frequencies 2^k), `model.encoder_ff: gelu` (plain
+GELU MLPs), `model.encoder_kv_norm` off (its one LayerNorm on the points is ``ln_in``) and
+`model.latent_proj` off (the condition is the 768-d output of ``ln_out``, Michelangelo's ``ln_post``).
+Its attention has no q/k/v biases; the importer fills ``in_proj_bias`` with zeros, which is exact.
 """
 
 from __future__ import annotations
@@ -23,15 +29,19 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-__all__ = ["FourierEmbedding", "PointEncoder", "GEGLU", "AttentionBlock", "sample_image_features"]
+from pixarmesh.models.decoder import MLP
+
+__all__ = ["FourierEmbedding", "PointEncoder", "AttentionBlock", "sample_image_features"]
 
 
 class FourierEmbedding(nn.Module):
-    """xyz (..., 3) -> (..., 3 + 6F): [xyz, sin(2^k pi x), cos(2^k pi x)] per axis and frequency."""
+    """xyz (..., 3) -> (..., 3 + 6F): [xyz, sin(2^k pi x), cos(2^k pi x)] per axis and frequency
+    (without the pi when `include_pi` is off, as Michelangelo's embedder)."""
 
-    def __init__(self, frequencies: int):
+    def __init__(self, frequencies: int, include_pi: bool = True):
         super().__init__()
-        self.register_buffer("freqs", (2.0 ** torch.arange(frequencies)) * math.pi, persistent=False)
+        freqs = 2.0 ** torch.arange(frequencies)
+        self.register_buffer("freqs", freqs * math.pi if include_pi else freqs, persistent=False)
         self.out_dim = 3 + 6 * frequencies
 
     def forward(self, xyz: torch.Tensor) -> torch.Tensor:
@@ -48,31 +58,19 @@ def sample_image_features(feat: torch.Tensor, image_index: torch.Tensor, uv: tor
     return out[..., 0].transpose(1, 2)  # (B, N, C)
 
 
-class GEGLU(nn.Module):
-    """x -> Linear(x)·GELU(Linear(x)) -> Linear, hidden = ratio * width."""
-
-    def __init__(self, d: int, ratio: float = 4.0):
-        super().__init__()
-        hidden = int(round(d * ratio))
-        self.fc = nn.Linear(d, 2 * hidden)
-        self.proj = nn.Linear(hidden, d)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        a, g = self.fc(x).chunk(2, dim=-1)
-        return self.proj(a * F.gelu(g))
-
-
 class AttentionBlock(nn.Module):
-    """Pre-LN (cross- or self-) attention + GEGLU: x = x + attn(LN x, LN kv); x = x + ff(LN x)."""
+    """Pre-LN (cross- or self-) attention + feed-forward: x = x + attn(LN x, LN kv); x = x + ff(LN x).
 
-    def __init__(self, d: int, heads: int, ff_ratio: float, cross: bool, kv_norm: bool = True):
+    The feed-forward is the decoder's `MLP` with GELU: gated (``geglu``) or plain (``gelu``)."""
+
+    def __init__(self, d: int, heads: int, ff_ratio: float, cross: bool, kv_norm: bool = True, ff: str = "geglu"):
         super().__init__()
         self.cross = cross
         self.ln_q = nn.LayerNorm(d)
         self.ln_kv = nn.LayerNorm(d) if cross and kv_norm else None
         self.attn = nn.MultiheadAttention(d, heads, batch_first=True)
         self.ln_ff = nn.LayerNorm(d)
-        self.ff = GEGLU(d, ff_ratio)
+        self.ff = MLP(d, ff, "gelu", ff_ratio, 0.0)
 
     def forward(self, x: torch.Tensor, kv: torch.Tensor | None = None) -> torch.Tensor:
         q = self.ln_q(x)
@@ -89,18 +87,19 @@ class PointEncoder(nn.Module):
         """`cfg`: the ``model`` config section (`ModelConfig`); `normals`: points carry normals (data.point_normals)."""
         super().__init__()
         width, heads, ratio = cfg.encoder_width, cfg.encoder_heads, cfg.encoder_ff_ratio
-        self.fourier = FourierEmbedding(cfg.fourier_frequencies)
+        self.fourier = FourierEmbedding(cfg.fourier_frequencies, cfg.fourier_include_pi)
         self.normals = normals
         self.grid_padding = cfg.grid_padding
         self.input_proj = nn.Linear(self.fourier.out_dim + (3 if normals else 0), width)
         self.image_proj = nn.Linear(cfg.image_channels, width) if cfg.image_features else None
         self.ln_in = nn.LayerNorm(width)
         self.queries = nn.Parameter(torch.randn(cfg.num_latents, width) * 0.02)
-        self.cross = AttentionBlock(width, heads, ratio, cross=True, kv_norm=cfg.encoder_kv_norm)
-        self.layers = nn.ModuleList(AttentionBlock(width, heads, ratio, cross=False)
+        ff = cfg.encoder_ff
+        self.cross = AttentionBlock(width, heads, ratio, cross=True, kv_norm=cfg.encoder_kv_norm, ff=ff)
+        self.layers = nn.ModuleList(AttentionBlock(width, heads, ratio, cross=False, ff=ff)
                                     for _ in range(cfg.encoder_self_layers))
         self.ln_out = nn.LayerNorm(width) if cfg.encoder_out_norm else None
-        self.latent_proj = nn.Linear(width, cfg.latent_dim)
+        self.latent_proj = nn.Linear(width, cfg.latent_dim) if cfg.latent_proj else None
 
     def forward(self, points: torch.Tensor, normals: torch.Tensor | None = None,
                 image_feat: torch.Tensor | None = None, image_index: torch.Tensor | None = None,
@@ -125,4 +124,4 @@ class PointEncoder(nn.Module):
             z = layer(z)
         if self.ln_out is not None:
             z = self.ln_out(z)
-        return self.latent_proj(z)  # (B, L, latent_dim)
+        return self.latent_proj(z) if self.latent_proj is not None else z  # (B, L, latent_dim)

@@ -1,11 +1,12 @@
 """Importers of released checkpoints: the official tensors -> this project's `PixARMesh`, exactly.
 
-    pixarmesh import-weights edgerunner SRC [--encoder SRC] --out RUN_DIR
+    pixarmesh import-weights {edgerunner,bpt} SRC [--encoder SRC] --out RUN_DIR
 
 `import_weights(variant, src, encoder, out)` reads the source(s) (`source.open_source`: a local
 folder in the Hugging Face layout, a file, or a hub id from the local cache), converts them with the
-variant's mapping module (`edgerunner.py`; one module per variant, each with a `convert(sources,
-cfg, tokenizer, build)`) into the state dict of a freshly built model (every key, every shape
+variant's mapping module (`edgerunner.py`, `bpt.py`; one module per variant, each with a
+`convert(sources, cfg, tokenizer, build)` and optionally a `prepare_config(cfg, sources)` for the
+settings the weights fix before the model is built, e.g. BPT's tokenizer) into the state dict of a freshly built model (every key, every shape
 checked), and writes
 
     RUN_DIR/config.yaml                          the resolved config (the source's settings applied)
@@ -22,7 +23,7 @@ from pathlib import Path
 
 import torch
 
-from pixarmesh.models.convert import edgerunner
+from pixarmesh.models.convert import bpt, edgerunner
 from pixarmesh.models.convert.report import NEW, ImportReport
 from pixarmesh.models.convert.source import LazyTensors, Source, open_source
 from pixarmesh.models.weights import WeightLoadError
@@ -30,7 +31,7 @@ from pixarmesh.models.weights import WeightLoadError
 __all__ = ["VARIANTS", "import_weights", "convert_sources", "open_source", "Source", "LazyTensors",
            "ImportReport", "NEW", "REPORT"]
 
-VARIANTS = {"edgerunner": edgerunner}
+VARIANTS = {"edgerunner": edgerunner, "bpt": bpt}
 REPORT = "import_report.json"
 
 
@@ -42,6 +43,9 @@ def convert_sources(variant: str, sources: dict[str, Source], cfg, device: str |
 
     if variant not in VARIANTS:
         raise WeightLoadError(f"unknown variant {variant!r}; known: {', '.join(VARIANTS)}")
+    prepare = getattr(VARIANTS[variant], "prepare_config", None)  # settings the weights fix before the build
+    if prepare is not None:
+        cfg = prepare(cfg, sources)
     tokenizer = tokenizer_from_config(cfg.tokenizer)
 
     def build(c):

@@ -190,13 +190,15 @@ def allowed_new(form: str) -> set[str]:
 class CanonicalView:
     """Source tensors of one import under their PixARMesh-EdgeRunner names: shape(), get(), origin()."""
 
-    def __init__(self, sources: dict, form: str):
+    def __init__(self, sources: dict, form: str, canonical=None):
+        """`canonical(role, name, form)`: the variant's naming (default: `canonical_name`, EdgeRunner's)."""
+        canonical = canonical or canonical_name
         self.form = form
         self._where: dict[str, tuple[str, str]] = {}  # canonical -> (role, source name)
         self._sources = sources  # role -> Source
         for role, src in sources.items():
             for name in src.tensors:
-                canon = canonical_name(role, name, form)
+                canon = canonical(role, name, form)
                 if canon in self._where:
                     raise WeightLoadError(f"{canon} comes from both {self._where[canon]} and {(role, name)}")
                 self._where[canon] = (role, name)

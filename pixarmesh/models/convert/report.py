@@ -1,9 +1,11 @@
 """The per-tensor import report: what became of every source tensor, where every model tensor came from.
 
 Source side, one entry per tensor of each source: ``action`` is one of renamed, concatenated,
-permuted, sliced, squeezed, bucket-mapped, padded, or dropped (with ``why``), and ``to`` names the
+permuted, sliced, squeezed, bucket-mapped, padded, folded (BPT's start and id-range vectors into
+the token and position tables), or dropped (with ``why``), and ``to`` names the
 model tensor(s). Model side, one entry per tensor of the model's state dict: ``from`` (the source
-tensors) and ``how``, or ``how: "new (not in the source)"`` with ``why``. `check` fails when a source
+tensors) and ``how``, or ``how: "new (not in the source)"`` with ``why``, or, with no source but fixed by the official
+function, a ``how`` such as ``zero-filled`` (`filled`). `check` fails when a source
 tensor is unaccounted for or a model tensor is neither filled nor allowed to be new.
 """
 
@@ -48,6 +50,10 @@ class ImportReport:
     def new(self, key: str, why: str) -> None:
         self.model[key] = {"from": [], "how": NEW, "why": why}
 
+    def filled(self, key: str, how: str, why: str) -> None:
+        """Model tensor `key` has no source tensor but is fixed by the official function (e.g. zero-filled biases)."""
+        self.model[key] = {"from": [], "how": how, "why": why}
+
     # --- checking and output ---------------------------------------------------------------------
     def check(self, source_keys: list[str], model_shapes: dict[str, tuple], allowed_new: set[str]) -> None:
         """Every source tensor accounted for; every model tensor filled or allowed new; nothing extra."""
@@ -69,7 +75,7 @@ class ImportReport:
 
     def counts(self) -> dict:
         src = Counter(e["action"] for e in self.source.values())
-        mdl = Counter("new" if e["how"] == NEW else "from source" for e in self.model.values())
+        mdl = Counter("new" if e["how"] == NEW else "from source" if e["from"] else e["how"] for e in self.model.values())
         return {"source_tensors": len(self.source), "source_by_action": dict(sorted(src.items())),
                 "model_tensors": len(self.model), "model_by_origin": dict(sorted(mdl.items()))}
 

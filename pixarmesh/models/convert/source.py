@@ -7,7 +7,8 @@ asked for, so a converter holds one source tensor at a time). Accepted layouts, 
 - `model.safetensors`, or shards named by `model.safetensors.index.json`;
 - `pytorch_model.bin`, or shards named by `pytorch_model.bin.index.json` (memory-mapped);
 - a folder holding exactly one `*.safetensors` file (e.g. upstream EdgeRunner's `ArAE.safetensors`);
-- a `.safetensors` / `.bin` file given directly.
+- a `.safetensors` / `.bin` / `.pt` file given directly; a torch file may wrap its state dict as
+  ``{'model': state_dict}`` (upstream BPT).
 
 A `src` that is not a local path and looks like ``owner/name`` is a hub id, resolved through the local
 huggingface_hub cache only (nothing is downloaded); a missing one is a `WeightLoadError` whose
@@ -28,6 +29,16 @@ from pixarmesh.models.weights import WeightLoadError
 __all__ = ["Source", "LazyTensors", "open_source", "resolve_source_dir"]
 
 
+def _state_dict(obj, file: Path) -> dict:
+    """The tensors of a torch-saved file: a state dict, or one wrapped as ``{'model': state_dict}``
+    (upstream BPT's ``save_load`` checkpoints, whose other entries are dropped here)."""
+    if isinstance(obj, dict) and isinstance(obj.get("model"), dict):
+        obj = obj["model"]
+    if not isinstance(obj, dict) or not all(isinstance(v, torch.Tensor) for v in obj.values()):
+        raise WeightLoadError(f"{file}: not a state dict of tensors (nor {{'model': state_dict}})")
+    return obj
+
+
 class LazyTensors(Mapping):
     """name -> tensor, read from its file on access; `shape(name)` and `dtype(name)` read headers only."""
 
@@ -43,7 +54,9 @@ class LazyTensors(Mapping):
 
                     self._handles[file] = safe_open(str(file), framework="pt", device="cpu")
                 else:
-                    self._handles[file] = torch.load(file, map_location="cpu", mmap=True, weights_only=True)
+                    self._handles[file] = _state_dict(torch.load(file, map_location="cpu", mmap=True, weights_only=True), file)
+            except WeightLoadError:
+                raise
             except Exception as e:  # the readers' own error types differ across versions
                 raise WeightLoadError(f"{file}: cannot read weights: {e}") from None
         return self._handles[file]
