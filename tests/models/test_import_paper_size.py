@@ -31,9 +31,9 @@ def official_tree(title: str) -> tuple[dict[str, tuple], int, int]:
         name, shape, times = line.split("\t")
         shape = tuple(int(x) for x in re.findall(r"\d+", shape))
         count = int(times[1:])
-        for i in range(count):
-            tree[name.replace("{i}", str(i))] = shape
-        assert count == 1 or "{i}" in name
+        for i in range(count):  # {i}, or BPT's x-transformers layer triples {3i+k}
+            tree[re.sub(r"\{3i\+(\d)\}", lambda m, i=i: str(3 * i + int(m.group(1))), name).replace("{i}", str(i))] = shape
+        assert count == 1 or "{" in name
     m = re.search(r"tensors (\d+), elements (\d+)", header)
     return tree, int(m.group(1)), int(m.group(2))
 
