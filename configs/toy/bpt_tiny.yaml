@@ -28,6 +28,7 @@ model:
   cond_head_proj: true
   attn_qk_norm_scale: 10
   cross_mem_kv: 4
+  head_dim: 64  # x-transformers' default at any width, as the released decoder
   attn_bias: false
   lm_head_bias: true
   vocab_pad_multiple: 64

@@ -19,6 +19,7 @@ reason when the row hit the cap).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,6 +44,9 @@ class SamplingConfig:
     # masked and discarded: greedy output is the same for any value; sampled output (temperature > 0)
     # depends on it as it does on the batch's rows, since finished rows still draw until the check
     sync_every: int = 32
+    # top-k / top-p on the raw logits, then the temperature (the released BPT's order, official-weights.md
+    # §3.3 B11); False: temperature first. Set by generate_objects under model.decode_constraint: official
+    filter_first: bool = False
 
 
 def filter_logits(logits: torch.Tensor, top_k: int = 0, top_p: float = 1.0) -> torch.Tensor:
@@ -63,7 +67,10 @@ def filter_logits(logits: torch.Tensor, top_k: int = 0, top_p: float = 1.0) -> t
 def _choose(logits: torch.Tensor, s: SamplingConfig, gen: torch.Generator | None) -> torch.Tensor:
     if s.temperature <= 0:
         return logits.argmax(-1)
-    logits = filter_logits(logits.float() / s.temperature, s.top_k, s.top_p)
+    if s.filter_first:
+        logits = filter_logits(logits.float(), s.top_k, s.top_p) / s.temperature
+    else:
+        logits = filter_logits(logits.float() / s.temperature, s.top_k, s.top_p)
     probs = logits.softmax(-1)
     return torch.multinomial(probs, 1, generator=gen)[:, 0]
 
@@ -214,6 +221,7 @@ def generate_objects(model, batch: dict, tokenizer, sampling: SamplingConfig | N
         cond = model.encode(batch)
         if decoding == "official":
             g = official_grammar(tokenizer, model.decoder.wte.num_embeddings)
+            s = dataclasses.replace(s, filter_first=True)
         else:
             g = tokenizer.grammar()
         rows = generate_tokens(model.decoder, cond, tokenizer.bos_id, g, s,

@@ -11,6 +11,12 @@
   kept once, one consistent winding per connected piece, and the whole mesh inverted when its signed
   volume is negative.
 
+The released BPT (OFF:scripts/infer.py, OFF:src/models/bpt.py `generate`) has no constraint at all:
+17 greedy layout tokens (the 16 pose tokens and one more, kept), then every id of the padded
+vocabulary is allowed until `<eos>`. Its sampling filters the raw logits (top-k 50, then top-p 0.95)
+before the temperature (0.5); `generate_objects` uses that order under this switch. Its decoded mesh
+gets the same trimesh clean-up (`to_mesh(post_process=True)`).
+
 `official_grammar` writes the constraint as a `TokenGrammar` (one DFA, so the batched generator runs
 it unchanged); `parse_official` splits such a sequence; `official_cleanup` is the clean-up.
 """
@@ -23,13 +29,40 @@ import numpy as np
 
 from pixarmesh.tokenizers.grammar import GrammarBuilder, TokenGrammar
 
-__all__ = ["LAYOUT_TOKENS", "official_grammar", "parse_official", "official_cleanup"]
+__all__ = ["LAYOUT_TOKENS", "layout_tokens", "official_grammar", "parse_official", "official_cleanup"]
 
-LAYOUT_TOKENS = 25  # 24 pose coordinates + one more token, kept as generated
+LAYOUT_TOKENS = 25  # EdgeRunner: 24 pose coordinates + one more token, kept as generated (layout_tokens)
+
+
+def layout_tokens(tok) -> int:
+    """Tokens the released decoders generate unconstrained after `<bos>`: the pose and one more, kept."""
+    return tok.pose_length + 1
+
+
+def _bpt_grammar(tok, rows: int) -> TokenGrammar:
+    """The released BPT's decoding: any id anywhere, `<eos>` ends the mesh."""
+    b = GrammarBuilder(rows)
+    start = b.state("bos")
+    layout = [b.state(f"layout_{i}") for i in range(layout_tokens(tok))]
+    mesh = b.state("mesh")
+    done = b.state("done")
+    b.accept(done)
+    b.allow(done, [tok.pad_id], done)
+    b.allow(start, [tok.bos_id], layout[0])
+    everything = np.arange(rows)
+    for i, state in enumerate(layout):
+        b.allow(state, everything, layout[i + 1] if i + 1 < len(layout) else mesh)
+    b.allow(mesh, np.setdiff1d(everything, [tok.eos_id]), mesh)
+    b.allow(mesh, [tok.eos_id], done)
+    g = b.build(start)
+    g.mesh_start = mesh
+    return g
 
 
 def official_grammar(tok, rows: int) -> TokenGrammar:
     """The released decoding constraint over `rows` ids (the padded vocabulary); `mesh_start` = after the layout."""
+    if tok.name == "bpt":
+        return _bpt_grammar(tok, rows)
     b = GrammarBuilder(rows)
     start = b.state("bos")
     layout = [b.state(f"layout_{i}") for i in range(LAYOUT_TOKENS)]
@@ -56,24 +89,26 @@ def official_grammar(tok, rows: int) -> TokenGrammar:
 
 
 def parse_official(tok, tokens: np.ndarray, stage1: bool = False):
-    """(corners or None, mesh tokens, error or None) of `<bos> layout(25) mesh <eos>`, as the release reads it."""
+    """(corners or None, mesh tokens, error or None) of `<bos> layout mesh <eos>`, as the release reads it
+    (layout: the pose and one more token, 25 for EdgeRunner, 17 for BPT)."""
     t = np.asarray(tokens, dtype=np.int64).ravel()
     if t.size and t[0] == tok.bos_id:
         t = t[1:]
     empty = np.zeros(0, dtype=np.int64)
-    if t.size < LAYOUT_TOKENS:
-        return None, empty, f"sequence ended inside the layout ({t.size} of {LAYOUT_TOKENS} tokens)"
-    corners = tok.decode_pose(t[: LAYOUT_TOKENS - 1])
+    n = layout_tokens(tok)
+    if t.size < n:
+        return None, empty, f"sequence ended inside the layout ({t.size} of {n} tokens)"
+    corners = tok.decode_pose(t[: n - 1])
     if corners is None:
-        return None, empty, "layout tokens are not 24 coordinates (unconstrained layout decoding)"
+        return None, empty, f"layout tokens are not {n - 1} pose tokens (unconstrained layout decoding)"
     if stage1:
         return corners, empty, None
-    rest = t[LAYOUT_TOKENS:]
+    rest = t[n:]
     eos = np.flatnonzero(rest == tok.eos_id)
     if eos.size == 0:
         return corners, rest, "no <eos>: the mesh was cut off"
     mesh = rest[: eos[0]]
-    beyond = mesh[mesh >= tok.sep_id]
+    beyond = mesh[mesh >= tok.sep_id] if tok.name == "edgerunner" else empty  # BPT's decoder skips such ids
     if beyond.size:
         return corners, mesh, (f"a coordinate slot holds id {int(beyond[0])} (<sep> or vocabulary padding), which "
                                f"the released decoder would place outside [-1, 1]")
