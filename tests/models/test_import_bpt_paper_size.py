@@ -59,6 +59,10 @@ def test_pixarmesh_bpt_tree_b_maps_completely(no_decoder):
     assert dropped == (0 if no_decoder else 180)  # pre_kl, post_kl: 4; transformer.resblocks.0..15: 16 x 11
     m = cfg.model
     assert (m.max_seq_len, m.vocab_pad_multiple, m.n_head, m.head_dim, m.cross_mem_kv) == (10001, 64, 16, 64, 4)
+    # the preset's size: the official 592,995,648 less the 3 folded range vectors, plus the zero-filled
+    # q/k/v biases of the 9 encoder attentions (the start vector's 1024 became wpe's extra row 0)
+    _, _, n_elements_b = official_tree("b_pixarmesh_bpt(no_decoder=True)")
+    assert sum(torch.Size(s).numel() for s in paper_model_shapes().values()) == n_elements_b - 3 * 1024 + 9 * 3 * 768
     assert state["decoder.wte.weight"].shape == (5184, 1024) and state["decoder.wpe.weight"].shape == (10001, 1024)
     print(f"\ntree (b) no_decoder={no_decoder}: {counts}")
 
