@@ -284,7 +284,8 @@ def _attention(m: _Mapper, view, dst: str, src: str, packs: list[tuple[str, int]
     if all(b in view.names for b in biases):  # qkv_bias=True in the encoder's config
         m.put(dst + "in_proj_bias", biases, _packed(view, biases, parts, heads), "permuted", "regrouped as the weight rows")
     else:
-        m.out[dst + "in_proj_bias"] = torch.zeros_like(m.init[dst + "in_proj_bias"])
+        with torch.no_grad():  # in place, as `_Mapper.put` writes every tensor
+            m.out[dst + "in_proj_bias"] = m.init[dst + "in_proj_bias"].zero_()
         m.report.filled(dst + "in_proj_bias", "zero-filled", "the official q/k/v projections have no bias "
                         "(qkv_bias=False): zero is the same function")
     for part in ("weight", "bias"):

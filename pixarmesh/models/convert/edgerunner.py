@@ -257,7 +257,10 @@ class _Mapper:
         shapes = [self.view.shape(c) for c in canons]
         role = origins[0][0]
         self.report.consumed(role, [n for _, n in origins], shapes, action, key, detail)
-        self.out[key] = tensor
+        target = self.init[key]  # the built model's own tensor: written in place, so one copy is held
+        with torch.no_grad():
+            target.copy_(tensor)
+        self.out[key] = target
 
     def copy(self, key: str, canon: str, action: str = "renamed", fn=None, detail: str = "") -> None:
         t = self.view.get(canon)
@@ -276,14 +279,15 @@ class _Mapper:
             detail = f"source rows {skip}..{skip + want - 1}" + (f" ({what})" if what else "")
             self.put(key, [canon], t[:want], action, detail if action == "sliced" else "")
         else:
-            fill = self.init[key][have:].to(t.dtype)
+            fill = self.init[key][have:].clone()  # the model's own initial rows (put overwrites init in place)
             self.put(key, [canon], torch.cat([t, fill]), "padded",
                      f"rows {have}..{want - 1} new (not in the source){': ' + what if what else ''}")
 
 
 def map_tensors(view: CanonicalView, init: dict[str, torch.Tensor], report: ImportReport, sep_id: int,
                 dec_cfg: dict | None) -> dict[str, torch.Tensor]:
-    """The model state dict from the source (`init`: the freshly built model's, for new tensors and shapes)."""
+    """The model state dict from the source. `init`: the freshly built model's state dict, whose
+    tensors are overwritten in place (its values stay for new tensors and new rows)."""
     m = _Mapper(view, init, report)
     d = "model.decoder."
     pad_note = f"row {sep_id} is <sep>, the rest vocabulary padding, never generated"
@@ -372,6 +376,9 @@ def convert(sources: dict, cfg, tokenizer, build) -> tuple[object, dict, ImportR
     except (TypeError, ValueError) as e:
         raise WeightLoadError(f"the source's settings do not make a valid model config: {e}") from None
     cfg = dataclasses.replace(cfg, model=model_cfg)
+    if getattr(cfg.tokenizer, "order", None) is not None:  # the released models learned meto's face order
+        cfg = dataclasses.replace(cfg, tokenizer=dataclasses.replace(cfg.tokenizer, order="meto"))
+        report.setting("tokenizer.order", "meto", "the released EdgeRunner was trained on meto's traversal")
     init = build(cfg).state_dict()
     state = map_tensors(view, init, report, tokenizer.sep_id, dec_cfg)
     for key in init:
