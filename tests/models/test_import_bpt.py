@@ -171,6 +171,7 @@ def test_base_pair_leaves_new_only_the_papers_additions(tmp_path):
     dropped = sorted(k for k, e in report.source.items() if e["action"] == "dropped")
     assert dropped == sorted(f"encoder:{k}" for k in enc if not k.startswith("encoder."))
     assert model.cfg.encoder_heads == HEADS and model.full_config.data.point_normals
+    assert report.settings["fourier_include_pi"] == {"value": False, "from": "encoder config.json include_pi"}
 
 
 def test_upstream_pt_file_imports_and_drops_the_unused(tmp_path):

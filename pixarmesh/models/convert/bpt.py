@@ -171,15 +171,15 @@ def _encoder_settings(cfg: dict | None, view, report: ImportReport, base_heads: 
         heads, origin = base_heads, "the base config's encoder_heads"
     if width % heads:
         raise WeightLoadError(f"point encoder: width {width} is not divisible by {heads} heads ({origin})")
-    if cfg and cfg.get("include_pi", False):
-        raise WeightLoadError("encoder config.json include_pi=true: the released BPT encoder has none; set "
-                              "model.fourier_include_pi by hand if this file really needs it")
     out = {"num_latents": q[0], "encoder_width": width, "encoder_heads": heads, "latent_dim": width,
            "fourier_frequencies": freqs, "encoder_self_layers": _layers(view.names, re.escape(MICHE) + r"self_attn\.resblocks\.(\d+)\."),
            "encoder_ff_ratio": view(MICHE + "cross_attn.mlp.c_fc.weight")[0] / width,
            "encoder_out_norm": MICHE + "ln_post.weight" in view.names}
     for k, v in out.items():
         report.setting(k, v, origin if k == "encoder_heads" else "tensor shapes")
+    if cfg and "include_pi" in cfg:  # Michelangelo's FourierEmbedder option (the released encoder: false)
+        out["fourier_include_pi"] = bool(cfg["include_pi"])
+        report.setting("fourier_include_pi", out["fourier_include_pi"], "encoder config.json include_pi")
     out["_normals"] = normals
     if MICHE + "extra_feat_proj.weight" in view.names:
         out["image_features"] = True
