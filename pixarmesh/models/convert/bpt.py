@@ -359,6 +359,10 @@ def convert(sources: dict, cfg, tokenizer, build) -> tuple[object, dict, ImportR
     except (TypeError, ValueError) as e:
         raise WeightLoadError(f"the source's settings do not make a valid model config: {e}") from None
     cfg = dataclasses.replace(cfg, model=model_cfg, data=dataclasses.replace(cfg.data, point_normals=normals))
+    if (cfg.data.object_points, cfg.data.normal_estimator) != (4096, "knn"):  # data the tensors do not fix
+        report.notes.append(f"the base config samples {cfg.data.object_points} object points with "
+                            f"{cfg.data.normal_estimator!r} normals; the released BPT used 4096 with Open3D KNN "
+                            f"normals (--config configs/models/bpt.yaml)")
     init = build(cfg).state_dict()
     state = map_tensors(view, init, report, tokenizer, model_cfg.encoder_heads)
     for key in init:
