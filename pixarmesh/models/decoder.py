@@ -49,8 +49,9 @@ targets, mesh = MESH or EOS targets, PAD/BOS never count).
 Incremental decoding: ``prefill(tokens, cond)`` runs the prefix and first tokens and returns a
 ``KVCache``; ``step(token, cache)`` appends one token per row. ``KVCache.keep(rows)`` drops finished
 rows, so they stop costing work. Keys are cached l2-normalised under qk-norm, and the cross-attention
-K/V cached once per layer include the memory K/V. The cache is stored in the dtype the attention computes in (bf16
-under bf16 autocast) and grows on demand, so its memory follows the tokens actually generated.
+K/V cached once per layer include the memory K/V. The cache is stored in the dtype the attention
+computes in (bf16 under bf16 autocast) and grows on demand, so its memory follows the tokens
+actually generated.
 """
 
 from __future__ import annotations
