@@ -139,7 +139,7 @@ class ModelConfig:
     # Switches of the released BPT model (x-transformers 1.26.6 decoder, Michelangelo encoder;
     # configs/models/bpt.yaml sets its values, official-weights.md §3.3, §3.4).
     head_dim: int = param(0, "decoder attention channels per head (0: n_embd / n_head; x-transformers' default is 64 at any width)", check=">= 0")
-    attn_qk_norm_scale: float | None = param(None, "decoder attention logits: null q.k / sqrt(head_dim); a number s: cosine similarity x s (l2-normalised q and k per head, official BPT 10), self and cross")
+    attn_qk_norm_scale: float | None = param(None, "decoder attention logits: null q.k / sqrt(head_dim); a number s: cosine similarity x s (l2-normalised q and k per head, official BPT 10), self and cross", check="> 0")
     cross_mem_kv: int = param(0, "learned memory key/values per head in front of the condition's in every cross-attention (official BPT 4; l2-normalised like the keys under qk-norm); self-attention has none", check=">= 0")
     attn_bias: bool = param(True, "biases on the decoder's attention projections (official BPT: none)")
     lm_head_bias: bool = param(False, "a bias on the decoder's output head (official BPT: yes)")
