@@ -19,6 +19,10 @@ Stages are config, not code paths: the data layer builds `<bos> pose <sep>` targ
 the first `train.stage1_mesh_tokens` mesh tokens) and full sequences for stage 2; stage 2 starts from
 `train.init_from` (strictly loaded). A run directory that already has checkpoints resumes from the
 newest readable one instead.
+
+The stages, in the order `train` runs them: `setup_run` builds the run (data, batch plan, model,
+optimizer, resume state, loader); then per step `train_step` (the micro-batch loop, returning the
+step's scalars), `_log_step`, `_validate_and_sample` and `_checkpoint`.
 """
 
 from __future__ import annotations
@@ -29,7 +33,7 @@ import math
 import os
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
@@ -48,7 +52,8 @@ from pixarmesh.train.distributed import DistInfo, cleanup_distributed, init_dist
 from pixarmesh.train.optim import build_optimizer, lr_at, set_lr
 from pixarmesh.train.preemption import PreemptionFlag
 
-__all__ = ["TrainingData", "ObjectTrainingData", "TrainResult", "train", "micro_seed", "validate", "write_val_samples"]
+__all__ = ["TrainingData", "ObjectTrainingData", "TrainResult", "train", "setup_run", "train_step", "micro_seed",
+           "validate", "write_val_samples"]
 
 
 class TrainingData(Protocol):
@@ -184,6 +189,46 @@ def _default_data(cfg: Config, split: str, tokenizer) -> TrainingData:
     return ObjectTrainingData(cfg, split, tokenizer)
 
 
+@dataclass
+class _Run:
+    """What a training run holds between its steps, built once by `setup_run`."""
+
+    cfg: Config
+    dist: DistInfo
+    run_dir: Path
+    tokenizer: object
+    val_data: TrainingData | None
+    plan: BatchPlan
+    lengths: np.ndarray  # (N,) token length of each training sample
+    model: torch.nn.Module
+    net: torch.nn.Module  # the model as stepped: DDP-wrapped and/or compiled
+    optimizer: torch.optim.Optimizer
+    ckpts: CheckpointManager
+    start: int  # the first step to train: the resumed checkpoint's step, else 0
+    best_val: float  # the best validation loss so far (inf before the first)
+    batches: Iterator[dict]  # this rank's micro-batches, from step `start` on
+    mesh_head: int  # mesh-head tokens the model reports a loss for (0 when the head is not weighted)
+    amp: torch.dtype | None  # autocast dtype, None for fp32
+
+
+@dataclass
+class _Log:
+    """Where a run reports: the progress bar and TensorBoard on rank 0, and the history every rank returns."""
+
+    progress: object | None
+    writer: object | None
+    history: list[dict]
+
+    def line(self, text: str) -> None:
+        _log_line(self.progress, text)
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+        if self.progress is not None:
+            self.progress.close()
+
+
 def train(cfg: Config, data: TrainingData | None = None, val_data: TrainingData | None = None,
           tokenizer=None, dist: DistInfo | None = None,
           on_step: Callable[[int, dict], None] | None = None) -> TrainResult:
@@ -192,11 +237,44 @@ def train(cfg: Config, data: TrainingData | None = None, val_data: TrainingData 
     `data` / `val_data` default to the configured dataset's train / val splits. `on_step(step, scalars)`
     runs on every rank after each optimizer step (tests use it to interrupt a run).
     """
-    from pixarmesh.tokenizers import tokenizer_from_config
-
     t = cfg.train
     own_dist = dist is None
     dist = dist or init_distributed(timeout_minutes=t.dist_timeout_minutes)
+    run = setup_run(cfg, data, val_data, tokenizer, dist)
+    log = _Log(progress=_progress(dist, run.start, t.max_steps),
+               writer=_writer(run.run_dir) if dist.is_main else None, history=[])
+    flag = PreemptionFlag()
+    result = TrainResult(step=run.start, stopped_early=None, history=log.history, run_dir=run.run_dir)
+    if run.start >= t.max_steps and dist.is_main:  # a finished run: say so rather than exit silently
+        log.line(f"nothing to train: {run.run_dir} is already at step {run.start} of train.max_steps "
+                 f"{t.max_steps} (raise train.max_steps to train further)")
+    try:
+        for step in range(run.start, t.max_steps):
+            scalars = train_step(run, step)
+            done = result.step = step + 1
+            _log_step(run, log, done, scalars)
+            val_loss = _validate_and_sample(run, log, done)
+            if on_step is not None:
+                on_step(done, scalars)
+            preempted = _any_rank(flag.requested, dist)
+            _checkpoint(run, done, val_loss, preempted)
+            if preempted:
+                result.stopped_early = flag.signal_name
+                break
+    finally:
+        flag.restore()
+        log.close()
+        if own_dist:
+            cleanup_distributed()
+    return result
+
+
+def setup_run(cfg: Config, data: TrainingData | None, val_data: TrainingData | None, tokenizer,
+              dist: DistInfo) -> _Run:
+    """Build the run: data, batch plan, model, optimizer, resume state (or `init_from`) and the loader."""
+    from pixarmesh.tokenizers import tokenizer_from_config
+
+    t = cfg.train
     run_dir = Path(t.run_dir)
     if run_dir.exists() and not run_dir.is_dir():  # fail now, not after the data and the model are built
         raise UserError(f"train.run_dir {run_dir} is a file, not a folder; choose another run_dir")
@@ -206,7 +284,7 @@ def train(cfg: Config, data: TrainingData | None = None, val_data: TrainingData 
         try:
             val_data = _default_data(cfg, cfg.data.val_split, tokenizer)
         except (ValueError, KeyError, FileNotFoundError) as e:  # the data layer's errors name the file
-            warnings.warn(f"no validation during training: {e}", stacklevel=2)
+            warnings.warn(f"no validation during training: {e}", stacklevel=3)
     plan = BatchPlan(num_samples=len(data), global_batch=t.global_batch_size, micro_batch=t.micro_batch_size,
                      world_size=dist.world_size, seed=t.seed, bucket_window=t.bucket_window)
     lengths = np.asarray(data.lengths)
@@ -216,111 +294,118 @@ def train(cfg: Config, data: TrainingData | None = None, val_data: TrainingData 
     model.decoder.gradient_checkpointing = t.grad_checkpointing
     ckpts = CheckpointManager(run_dir, keep_last=t.keep_last)
     optimizer = build_optimizer(model, t)
-    start = 0
-    resumed = ckpts.latest_valid()
-    if resumed is not None:
-        load_state_into(model, resumed.weights, source=f"checkpoint {resumed.path}")
-        optimizer.load_state_dict(resumed.training_state["optimizer"])
-        start = resumed.step
-    elif t.init_from:
-        _load_initial_weights(model, cfg)
+    start, best_val = _resume_or_init(model, optimizer, ckpts, cfg)
     if dist.is_main:
         run_dir.mkdir(parents=True, exist_ok=True)
         save_config(cfg, run_dir / "config.yaml")
-    net = model
-    if dist.distributed:
-        net = DistributedDataParallel(model, device_ids=[dist.device.index] if dist.device.type == "cuda" else None)
-    if t.compile:
-        net = torch.compile(net)
-
     loader = torch.utils.data.DataLoader(
         _ByEpochIndex(data), batch_sampler=_StepBatches(plan, dist.rank, start, t.max_steps, lengths),
         collate_fn=data.collate, num_workers=cfg.data.num_workers,
         generator=torch.Generator().manual_seed(t.seed),  # never draw from the global RNG
         pin_memory=dist.device.type == "cuda")
-    writer = _writer(run_dir) if dist.is_main else None
-    flag = PreemptionFlag()
-    result = TrainResult(step=start, stopped_early=None, run_dir=run_dir)
-    best_val = resumed.meta.get("metrics", {}).get("best_val_loss", math.inf) if resumed else math.inf
-    batches = iter(loader)
-    progress = _progress(dist, start, t.max_steps)
-    if start >= t.max_steps and dist.is_main:  # a finished run: say so rather than exit silently
-        _log_line(progress, f"nothing to train: {run_dir} is already at step {start} of train.max_steps "
-                            f"{t.max_steps} (raise train.max_steps to train further)")
-    mesh_head = t.mesh_head_tokens if t.mesh_head_weight != 1.0 else 0  # head loss only when it is weighted
-    amp = autocast_dtype(t.precision, dist.device)  # bf16 or None (fp32)
-    try:
-        for step in range(start, t.max_steps):
-            t0 = time.perf_counter()
-            lr = lr_at(step, t)
-            set_lr(optimizer, lr)
-            net.train()
-            logged = ["loss", "pose_loss", "mesh_loss", *(["head_loss"] if mesh_head else [])]
-            # per-micro-batch means over accumulation, then the token count: summed on the device in
-            # float64 (what float() gave) and read once per step, so micro-batches never wait for the GPU
-            acc = torch.zeros(len(logged) + 1, dtype=torch.float64, device=dist.device)  # (K + 1,)
-            _, micro = micro_batches(plan, step, dist.rank, lengths)
-            for a in range(plan.accumulation):
-                batch = _to_device(next(batches), dist.device)
-                torch.manual_seed(micro_seed(t.seed, step, a * dist.world_size + dist.rank))
-                sync = a == plan.accumulation - 1 or not dist.distributed
-                with (contextlib.nullcontext() if sync else net.no_sync()), autocast(amp, dist.device):
-                    out = net(batch, mesh_head=mesh_head)
-                (objective(out, t.pose_loss_weight, t.mesh_head_weight) / plan.accumulation).backward()
-                acc += torch.stack([*(out[k].detach().double() / plan.accumulation for k in logged),
-                                    (batch["types"] != 0).sum().double()])
-            norm = torch.nn.utils.clip_grad_norm_(model.parameters(), t.grad_clip)
-            optimizer.step()
-            optimizer.zero_grad(set_to_none=True)
-            *means, tokens, grad_norm = torch.cat([acc, norm.detach().double().reshape(1)]).tolist()  # one sync
-            sums = dict(zip(logged, means, strict=True))
-            done = step + 1
-            result.step = done
-            scalars = {**_reduce(sums, dist), "lr": lr, "grad_norm": grad_norm,
-                       "tokens_per_s": tokens * dist.world_size / max(1e-9, time.perf_counter() - t0),
-                       "padding_fraction": padding_fraction(lengths, micro), "memory_mb": _memory_mb(dist.device)}
-            if progress is not None:
-                progress.update(1)
-                progress.set_postfix(loss=f"{scalars['loss']:.4f}", lr=f"{lr:.2e}")
-            if done % t.log_every == 0 or done == t.max_steps:
-                result.history.append({"step": done, **scalars})
-                if writer is not None:
-                    for k, v in scalars.items():
-                        writer.add_scalar(f"train/{k}", v, done)
-                    _log_line(progress, f"step {done}/{t.max_steps} loss {scalars['loss']:.4f} pose "
-                              f"{scalars['pose_loss']:.4f} mesh {scalars['mesh_loss']:.4f} lr {lr:.2e} "
-                              f"grad {grad_norm:.2f} tok/s {scalars['tokens_per_s']:.0f}")
-            val_loss = None
-            if val_data is not None and t.val_every > 0 and (done % t.val_every == 0 or done == t.max_steps):
-                val_loss = validate(model, val_data, cfg, dist)
-                if writer is not None:
-                    writer.add_scalar("val/loss", val_loss, done)
-                result.history.append({"step": done, "val_loss": val_loss})
-                if dist.is_main:
-                    _log_line(progress, f"step {done}/{t.max_steps} val_loss {val_loss:.4f}")
-                    if t.val_samples > 0:
-                        write_val_samples(model, val_data, cfg, tokenizer, dist, run_dir / "samples" / f"step_{done:08d}")
-            if on_step is not None:
-                on_step(done, scalars)
-            preempted = _any_rank(flag.requested, dist)
-            is_best = val_loss is not None and val_loss < best_val  # a new best is saved off the save_every grid too
-            if done % t.save_every == 0 or done == t.max_steps or preempted or is_best:
-                best_val = min(best_val, val_loss) if val_loss is not None else best_val
-                _save(ckpts, model, optimizer, done, dist, cfg,
-                      {"best_val_loss": best_val, **({"val_loss": val_loss} if val_loss is not None else {})},
-                      is_best)
-            if preempted:
-                result.stopped_early = flag.signal_name
-                break
-    finally:
-        flag.restore()
-        if writer is not None:
-            writer.close()
-        if progress is not None:
-            progress.close()
-        if own_dist:
-            cleanup_distributed()
-    return result
+    return _Run(cfg=cfg, dist=dist, run_dir=run_dir, tokenizer=tokenizer, val_data=val_data, plan=plan,
+                lengths=lengths, model=model, net=_wrap(model, dist, t.compile), optimizer=optimizer, ckpts=ckpts,
+                start=start, best_val=best_val, batches=iter(loader),
+                mesh_head=t.mesh_head_tokens if t.mesh_head_weight != 1.0 else 0,  # head loss only when weighted
+                amp=autocast_dtype(t.precision, dist.device))
+
+
+def _resume_or_init(model: torch.nn.Module, optimizer: torch.optim.Optimizer, ckpts: CheckpointManager,
+                    cfg: Config) -> tuple[int, float]:
+    """Load the newest readable checkpoint, else `train.init_from`; return (start step, best val loss)."""
+    resumed = ckpts.latest_valid()
+    if resumed is None:
+        if cfg.train.init_from:
+            _load_initial_weights(model, cfg)
+        return 0, math.inf
+    load_state_into(model, resumed.weights, source=f"checkpoint {resumed.path}")
+    optimizer.load_state_dict(resumed.training_state["optimizer"])
+    return resumed.step, resumed.meta.get("metrics", {}).get("best_val_loss", math.inf)
+
+
+def _wrap(model: torch.nn.Module, dist: DistInfo, compile_model: bool) -> torch.nn.Module:
+    """The model as the steps call it: in DDP over several processes, compiled when asked."""
+    net = model
+    if dist.distributed:
+        net = DistributedDataParallel(model, device_ids=[dist.device.index] if dist.device.type == "cuda" else None)
+    if compile_model:
+        net = torch.compile(net)
+    return net
+
+
+def train_step(run: _Run, step: int) -> dict:
+    """One optimizer step: the micro-batch loop, clipping and AdamW; returns the step's scalars.
+
+    The logged losses are per-micro-batch means averaged over the accumulation, summed on the device in
+    float64 with the token count and read once per step, so micro-batches never wait for the GPU.
+    """
+    t, dist, plan = run.cfg.train, run.dist, run.plan
+    t0 = time.perf_counter()
+    lr = lr_at(step, t)
+    set_lr(run.optimizer, lr)
+    run.net.train()
+    logged = ["loss", "pose_loss", "mesh_loss", *(["head_loss"] if run.mesh_head else [])]
+    acc = torch.zeros(len(logged) + 1, dtype=torch.float64, device=dist.device)  # (K + 1,)
+    _, micro = micro_batches(plan, step, dist.rank, run.lengths)
+    for a in range(plan.accumulation):
+        batch = _to_device(next(run.batches), dist.device)
+        torch.manual_seed(micro_seed(t.seed, step, a * dist.world_size + dist.rank))
+        sync = a == plan.accumulation - 1 or not dist.distributed
+        with (contextlib.nullcontext() if sync else run.net.no_sync()), autocast(run.amp, dist.device):
+            out = run.net(batch, mesh_head=run.mesh_head)
+        (objective(out, t.pose_loss_weight, t.mesh_head_weight) / plan.accumulation).backward()
+        acc += torch.stack([*(out[k].detach().double() / plan.accumulation for k in logged),
+                            (batch["types"] != 0).sum().double()])
+    norm = torch.nn.utils.clip_grad_norm_(run.model.parameters(), t.grad_clip)
+    run.optimizer.step()
+    run.optimizer.zero_grad(set_to_none=True)
+    *means, tokens, grad_norm = torch.cat([acc, norm.detach().double().reshape(1)]).tolist()  # one sync
+    return {**_reduce(dict(zip(logged, means, strict=True)), dist), "lr": lr, "grad_norm": grad_norm,
+            "tokens_per_s": tokens * dist.world_size / max(1e-9, time.perf_counter() - t0),
+            "padding_fraction": padding_fraction(run.lengths, micro), "memory_mb": _memory_mb(dist.device)}
+
+
+def _log_step(run: _Run, log: _Log, done: int, scalars: dict) -> None:
+    """Advance the progress bar; every `train.log_every` steps (and at the end) record and print the scalars."""
+    t = run.cfg.train
+    if log.progress is not None:
+        log.progress.update(1)
+        log.progress.set_postfix(loss=f"{scalars['loss']:.4f}", lr=f"{scalars['lr']:.2e}")
+    if done % t.log_every == 0 or done == t.max_steps:
+        log.history.append({"step": done, **scalars})
+        if log.writer is not None:
+            for k, v in scalars.items():
+                log.writer.add_scalar(f"train/{k}", v, done)
+            log.line(f"step {done}/{t.max_steps} loss {scalars['loss']:.4f} pose {scalars['pose_loss']:.4f} "
+                     f"mesh {scalars['mesh_loss']:.4f} lr {scalars['lr']:.2e} grad {scalars['grad_norm']:.2f} "
+                     f"tok/s {scalars['tokens_per_s']:.0f}")
+
+
+def _validate_and_sample(run: _Run, log: _Log, done: int) -> float | None:
+    """Every `train.val_every` steps (and at the end): the validation loss, and rank 0's generated samples."""
+    t = run.cfg.train
+    if run.val_data is None or t.val_every <= 0 or not (done % t.val_every == 0 or done == t.max_steps):
+        return None
+    val_loss = validate(run.model, run.val_data, run.cfg, run.dist)
+    if log.writer is not None:
+        log.writer.add_scalar("val/loss", val_loss, done)
+    log.history.append({"step": done, "val_loss": val_loss})
+    if run.dist.is_main:
+        log.line(f"step {done}/{t.max_steps} val_loss {val_loss:.4f}")
+        if t.val_samples > 0:
+            write_val_samples(run.model, run.val_data, run.cfg, run.tokenizer, run.dist,
+                              run.run_dir / "samples" / f"step_{done:08d}")
+    return val_loss
+
+
+def _checkpoint(run: _Run, done: int, val_loss: float | None, preempted: bool) -> None:
+    """Save on the `train.save_every` grid, at the end, when preempted, and at every new best validation loss."""
+    t = run.cfg.train
+    is_best = val_loss is not None and val_loss < run.best_val
+    if done % t.save_every == 0 or done == t.max_steps or preempted or is_best:
+        run.best_val = min(run.best_val, val_loss) if val_loss is not None else run.best_val
+        _save(run.ckpts, run.model, run.optimizer, done, run.dist, run.cfg,
+              {"best_val_loss": run.best_val, **({"val_loss": val_loss} if val_loss is not None else {})}, is_best)
 
 
 @torch.no_grad()

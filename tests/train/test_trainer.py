@@ -258,3 +258,33 @@ def test_a_new_best_validation_is_saved_even_off_the_save_grid(tmp_path, monkeyp
     assert json.loads((best / "meta.json").read_text())["metrics"]["best_val_loss"] == 1.0
     last = json.loads((tmp_path / "run" / "checkpoints" / "last" / "meta.json").read_text())
     assert last["metrics"]["best_val_loss"] == 1.0
+
+
+def test_every_stage_of_a_step_resumes_and_reruns_to_the_same_weights(tmp_path):
+    """Validation, weighted losses, accumulation and off-grid best saves: interrupted == straight == rerun.
+
+    The straight run and its rerun share a seed, the interrupted one stops by SIGTERM at step 3 and
+    resumes; a run with another seed must differ, so equal weights are not an accident of the setup.
+    """
+    extra = dict(pose_loss_weight=3.0, mesh_head_tokens=2, mesh_head_weight=4.0, val_every=2, val_samples=0,
+                 save_every=5, keep_last=10)
+
+    def run(name, seed=0, on_step=None, resume=False):
+        cfg = tiny_cfg(tmp_path / name, seed=seed, **extra)
+        tok, data = data_for(cfg)
+        first = train(cfg, data, val_data=data, tokenizer=tok, on_step=on_step)
+        history = first.history + (train(cfg, data, val_data=data, tokenizer=tok).history if resume else [])
+        return read_weights(tmp_path / name), [(h["step"], h.get("loss"), h.get("val_loss")) for h in history]
+
+    def stop_at_3(step, _):
+        if step == 3:
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    straight, rerun = run("straight"), run("rerun")
+    resumed, other_seed = run("resumed", on_step=stop_at_3, resume=True), run("seed1", seed=1)
+    for got in (rerun, resumed):
+        assert got[1] == straight[1]  # every logged training and validation loss, step by step
+        assert all(torch.equal(got[0][k], straight[0][k]) for k in straight[0])
+    assert any(not torch.equal(other_seed[0][k], straight[0][k]) for k in straight[0])
+    best = lambda name: (tmp_path / name / "checkpoints" / "best").resolve().name  # noqa: E731
+    assert best("resumed") == best("straight")
