@@ -20,7 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-from pixarmesh.config import param
+from pixarmesh.fields import param
 
 __all__ = ["Config", "DataConfig", "TokenizerConfig", "ModelConfig", "TrainConfig", "EvalConfig"]
 
