@@ -284,7 +284,7 @@ def _run_eval(args: argparse.Namespace) -> int:
 def _run_demo(args: argparse.Namespace) -> int:
     from pixarmesh.demo import run_demo
 
-    return run_demo(args.out)
+    return run_demo(main, args.out)
 
 
 def _run_make_toy_data(args: argparse.Namespace) -> int:

@@ -25,6 +25,7 @@ import json
 import shlex
 import shutil
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from pixarmesh.io import atomic_write_text
@@ -49,12 +50,10 @@ _COMPARED = [("object", "cd"), ("object", "f_score"), ("scene", "cd"), ("scene",
              ("layout", "box_iou")]
 
 
-def _run(args: list[str]) -> None:
-    from pixarmesh.cli import main
-
+def _run(command: Callable[[list[str]], int | None], args: list[str]) -> None:
     print(f"\n$ pixarmesh {shlex.join(args)}", flush=True)
     t0 = time.perf_counter()
-    rc = main(args)
+    rc = command(args)
     print(f"  ({time.perf_counter() - t0:.0f} s)", flush=True)
     if rc not in (0, None):
         raise SystemExit(f"demo: `pixarmesh {args[0]}` failed with exit code {rc}")
@@ -112,7 +111,10 @@ def compare_to_baseline(metrics: dict) -> list[tuple[str, str, float | None, flo
     return rows
 
 
-def run_demo(out: str | Path = "runs/demo", data: str | Path = "data/toy") -> int:
+def run_demo(command: Callable[[list[str]], int | None], out: str | Path = "runs/demo",
+             data: str | Path = "data/toy") -> int:
+    """Run the pipeline; `command(args)` runs one `pixarmesh` subcommand (`pixarmesh.cli.main`, which
+    passes itself, so this module does not import the CLI that imports it)."""
     out, data = Path(out), Path(data)
     t0 = time.perf_counter()
     print(f"PixARMesh demo: toy world in {data}, runs in {out}")
@@ -120,28 +122,28 @@ def run_demo(out: str | Path = "runs/demo", data: str | Path = "data/toy") -> in
         print(f"\n(reusing the toy world in {data})")
     else:
         w = DEMO_WORLD
-        _run(["make-toy-data", "--out", str(data), "--scenes", str(w["scenes"]), "--seed", str(w["seed"]),
+        _run(command, ["make-toy-data", "--out", str(data), "--scenes", str(w["scenes"]), "--seed", str(w["seed"]),
               "--height", str(w["height"]), "--width", str(w["width"]), "--models-per-class", str(w["models_per_class"]),
               "--test-scenes", str(w["test_scenes"]), "--val-scenes", str(w["val_scenes"]), "--overwrite"])
         if (data / "processed").is_dir():  # the demo's own preprocessing of the previous world: start it over
             shutil.rmtree(data / "processed")
     _clear_stale_runs(out)
     atomic_write_text(out / STAMP, json.dumps(demo_stamp(), indent=1) + "\n")
-    _run(["preprocess", str(data / "meshes"), "--out", str(data / "processed"), "--workers", "2", "--no-progress"])
+    _run(command, ["preprocess", str(data / "meshes"), "--out", str(data / "processed"), "--workers", "2", "--no-progress"])
     common = [f"data.root={data}"]
-    _run(["train", "--config", str(REPO / "configs/toy/stage1.yaml"), f"train.run_dir={out / 'stage1'}", *common])
-    _run(["train", "--config", str(REPO / "configs/toy/stage2.yaml"), f"train.run_dir={out / 'stage2'}",
+    _run(command, ["train", "--config", str(REPO / "configs/toy/stage1.yaml"), f"train.run_dir={out / 'stage1'}", *common])
+    _run(command, ["train", "--config", str(REPO / "configs/toy/stage2.yaml"), f"train.run_dir={out / 'stage2'}",
           f"train.init_from={out / 'stage1' / 'checkpoints' / 'last'}", *common])
     preds, bases = [], []
     for inputs in ("pred", "gt"):
         flags = ["--depth", inputs, "--masks", inputs]
         pred, base = out / f"infer_{inputs}", out / f"baseline_{inputs}"
-        _run(["infer", "--checkpoint", str(out / "stage2"), "--data", str(data), "--split", "test", "--out", str(pred),
+        _run(command, ["infer", "--checkpoint", str(out / "stage2"), "--data", str(data), "--split", "test", "--out", str(pred),
               *flags, *DEMO_INFER])
-        _run(["baseline", "--data", str(data), "--split", "test", "--out", str(base), *flags])
+        _run(command, ["baseline", "--data", str(data), "--split", "test", "--out", str(base), *flags])
         preds.append(str(pred))
         bases.append(str(base))
-    _run(["eval", "--pred", *preds, "--baseline", *bases, "--data", str(data), "--out", str(out / "eval"), *DEMO_PROTOCOL])
+    _run(command, ["eval", "--pred", *preds, "--baseline", *bases, "--data", str(data), "--out", str(out / "eval"), *DEMO_PROTOCOL])
 
     metrics = json.loads((out / "eval" / "metrics.json").read_text())
     print("\nModel versus baseline (same inputs):")
