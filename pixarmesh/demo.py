@@ -8,8 +8,13 @@ It runs the same `pixarmesh` subcommands a user would, printing each one:
    the stage-1 weights;
 4. `infer` on the test split with GT inputs and with predicted-like inputs (depth with a scale/shift
    error, imperfect masks), its decoded boxes grown to hold each object's observed points
-   (`--grow-boxes`, see `DEMO_INFER`), and `baseline` (class-mean boxes and meshes) on the same inputs;
-5. `eval` of the four prediction folders; the table is printed and written with metrics.json.
+   (`--grow-boxes`, see `DEMO_INFER`), and on the same inputs two baselines: `baseline --no-classes`
+   (the all-classes mean box and medoid mesh for every object: the information the model has) and
+   `baseline` (per-class means, handed each object's GT class, which the model never sees: an oracle);
+5. `eval` of the six prediction folders; the table is printed and written with metrics.json.
+
+The verdict compares the model with the same-information baseline on both inputs; the oracle's
+rows stay in the table and its count is printed beside it.
 
 Every stage is resumable: a rerun reuses the toy world when its parameters match, skips finished
 meshes and images, and resumes training from its checkpoints (a finished run returns at once).
@@ -60,7 +65,8 @@ def _run(command: Callable[[list[str]], int | None], args: list[str]) -> None:
 
 
 # The folders under the demo's output that depend on the world and the configs
-_RUN_FOLDERS = ("stage1", "stage2", "infer_pred", "infer_gt", "baseline_pred", "baseline_gt", "eval")
+_RUN_FOLDERS = ("stage1", "stage2", "infer_pred", "infer_gt", "baseline_pred", "baseline_gt", "baseline_no_classes_pred",
+                "baseline_no_classes_gt", "eval")
 STAMP = "demo_stamp.json"
 
 
@@ -95,12 +101,19 @@ def _world_matches(data: Path) -> bool:
     return all(have.get(k) == v for k, v in DEMO_WORLD.items())
 
 
-def compare_to_baseline(metrics: dict) -> list[tuple[str, str, float | None, float | None, bool]]:
-    """(inputs, metric, model, baseline, model is better) for each run pair with the same inputs."""
+# The baseline the model is judged against sees what the model sees (no class labels); the class
+# baseline is handed each object's GT class, which the model never sees, so it is an oracle
+SAME_INFORMATION = "baseline_no_classes"
+ORACLE = "baseline"
+
+
+def compare_to_baseline(metrics: dict, method: str = SAME_INFORMATION
+                        ) -> list[tuple[str, str, float | None, float | None, bool]]:
+    """(inputs, metric, model, baseline, model is better) for each model run and the `method` run with its inputs."""
     rows = []
     runs = metrics["runs"]
     for model in (r for r in runs if r["method"] == "pixarmesh"):
-        base = next((r for r in runs if r["method"] == "baseline" and r["inputs"] == model["inputs"]), None)
+        base = next((r for r in runs if r["method"] == method and r["inputs"] == model["inputs"]), None)
         if base is None:
             continue
         label = ", ".join(f"{v} {k}" for k, v in model["inputs"].items() if k in ("depth", "masks"))
@@ -109,6 +122,22 @@ def compare_to_baseline(metrics: dict) -> list[tuple[str, str, float | None, flo
             better = a is not None and b is not None and ((a < b) if (section, key) in _LOWER_IS_BETTER else (a > b))
             rows.append((label, f"{section}.{key}", a, b, better))
     return rows
+
+
+def verdict(metrics: dict) -> list[str]:
+    """The demo's closing lines: each comparison with the same-information baseline, better or not, then
+    how many the model wins against it and against the oracle."""
+
+    def fmt(x: float | None) -> str:
+        return "—" if x is None else f"{x:.4g}"
+
+    fair, oracle = compare_to_baseline(metrics, SAME_INFORMATION), compare_to_baseline(metrics, ORACLE)
+    lines = ["Model versus the same-information baseline (`baseline --no-classes`, same inputs):"]
+    lines += [f"  [{'better' if better else 'NOT better'}] {inputs:22s} {name:16s} model {fmt(a):>9s}  "
+              f"baseline {fmt(b):>9s}" for inputs, name, a, b, better in fair]
+    lines.append(f"The model beats the same-information baseline on {sum(r[4] for r in fair)} of {len(fair)} "
+                 f"comparisons, and the oracle baseline (GT classes) on {sum(r[4] for r in oracle)} of {len(oracle)}.")
+    return lines
 
 
 def run_demo(command: Callable[[list[str]], int | None], out: str | Path = "runs/demo",
@@ -141,22 +170,14 @@ def run_demo(command: Callable[[list[str]], int | None], out: str | Path = "runs
         _run(command, ["infer", "--checkpoint", str(out / "stage2"), "--data", str(data), "--split", "test", "--out", str(pred),
               *flags, *DEMO_INFER])
         _run(command, ["baseline", "--data", str(data), "--split", "test", "--out", str(base), *flags])
+        _run(command, ["baseline", "--data", str(data), "--split", "test", "--out",
+                       str(out / f"baseline_no_classes_{inputs}"), *flags, "--no-classes"])
         preds.append(str(pred))
-        bases.append(str(base))
+        bases += [str(base), str(out / f"baseline_no_classes_{inputs}")]
     _run(command, ["eval", "--pred", *preds, "--baseline", *bases, "--data", str(data), "--out", str(out / "eval"), *DEMO_PROTOCOL])
 
     metrics = json.loads((out / "eval" / "metrics.json").read_text())
-    print("\nModel versus baseline (same inputs):")
-    wins = 0
-    rows = compare_to_baseline(metrics)
-
-    def fmt(x: float | None) -> str:
-        return "—" if x is None else f"{x:.4g}"
-
-    for inputs, name, a, b, better in rows:
-        wins += better
-        print(f"  [{'better' if better else 'NOT better'}] {inputs:22s} {name:16s} model {fmt(a):>9s}  baseline {fmt(b):>9s}")
-    print(f"\nThe model beats the baseline on {wins} of {len(rows)} comparisons.")
+    print("\n" + "\n".join(verdict(metrics)))
     print(f"Scenes (GLB, preview PNG): {out}/infer_pred/*/ and {out}/infer_gt/*/; "
           f"metrics: {out}/eval/metrics.json; table: {out}/eval/table.md")
     print(f"Demo finished in {time.perf_counter() - t0:.0f} s.")

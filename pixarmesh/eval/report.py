@@ -3,8 +3,10 @@
 `metrics.json` holds, at the top level, the metrics of the first prediction folder (`object`, `scene`,
 `layout`, `coverage`, `faces_per_scene`, `vertices_per_scene`, `seconds_per_scene`, `inputs`,
 `grow_boxes`, `protocol`: with `gt_source` (the packed dataset or the evaluation-data folder),
-`gt_missing`, `box_iou` and `pred_layout`), under `baseline` those of the baseline folder with the same inputs (if any), and under
-`runs` every folder's metrics; per-object and per-scene rows go to `details.json`.
+`gt_missing`, `box_iou` and `pred_layout`), under `baseline` those of the baseline folder with the same
+inputs (if any; the class baseline when there are several), under `baseline_no_classes` those of the
+same-inputs `baseline --no-classes` folder (if any, with the same keys as `baseline`), and under `runs`
+every folder's metrics; per-object and per-scene rows go to `details.json`.
 """
 
 from __future__ import annotations
@@ -48,7 +50,9 @@ def run_eval(pred_dirs: list[str | Path], data_root: str | Path, out: str | Path
     baselines = [summary_of(r) for r in runs[len(pred_dirs):]]
     same = [b for b in baselines if b["inputs"] == main["inputs"]] or baselines
     same.sort(key=lambda b: b.get("method") != "baseline")  # the class baseline first, when there are several
-    metrics = {**main, **({"baseline": same[0]} if same else {}), "runs": [summary_of(r) for r in runs]}
+    no_classes = [b for b in same if b.get("method") == "baseline_no_classes"]
+    metrics = {**main, **({"baseline": same[0]} if same else {}),
+               **({"baseline_no_classes": no_classes[0]} if no_classes else {}), "runs": [summary_of(r) for r in runs]}
     atomic_write_text(out / "metrics.json", json.dumps(metrics, indent=2))
     atomic_write_text(out / "details.json", json.dumps(
         [{"predictions": r["predictions"], **{k: r[k] for k in _DETAIL_KEYS}} for r in runs], indent=1))

@@ -19,8 +19,8 @@ def _f(value, scale: float = 1.0, digits: int = 2) -> str:
 
 def run_label(run: dict) -> str:
     """e.g. "PixARMesh (pred depth, pred masks)"."""
-    name = {"pixarmesh": "PixARMesh", "baseline": "Baseline (class means)",
-            "baseline_no_classes": "Baseline (all-class means, no labels)"}.get(run.get("method"), run.get("method", "?"))
+    name = {"pixarmesh": "PixARMesh", "baseline": "Baseline, oracle (GT classes)",  # handed each object's GT class
+            "baseline_no_classes": "Baseline (no classes)"}.get(run.get("method"), run.get("method", "?"))
     inputs = run.get("inputs") or {}
     released = {"depth": "aligned Depth Pro depth", "masks": "Grounded-SAM masks"}  # infer --eval-data
     parts = [f"GT {k}" if inputs.get(k) == "gt" else released[k] if inputs.get("source") == "eval-data" else f"pred {k}"

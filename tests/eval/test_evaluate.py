@@ -150,9 +150,9 @@ def test_run_label_names_the_inputs_and_grown_boxes():
     assert run_label(run) == "PixARMesh (pred depth, GT masks, GT layout)"
     grown = {"method": "pixarmesh", "inputs": {"depth": "gt", "masks": "gt", "layout": "pred"}, "grow_boxes": 0.02}
     assert run_label(grown) == "PixARMesh (GT depth, GT masks, boxes grown to points)"
-    assert run_label({**grown, "method": "baseline", "grow_boxes": None}) == "Baseline (class means) (GT depth, GT masks)"
+    assert run_label({**grown, "method": "baseline", "grow_boxes": None}) == "Baseline, oracle (GT classes) (GT depth, GT masks)"
     assert (run_label({**grown, "method": "baseline_no_classes", "grow_boxes": None})
-            == "Baseline (all-class means, no labels) (GT depth, GT masks)")
+            == "Baseline (no classes) (GT depth, GT masks)")
 
 
 def test_metrics_baseline_is_the_class_baseline_when_a_no_classes_run_is_given_first(toy_world, tmp_path):
@@ -165,6 +165,8 @@ def test_metrics_baseline_is_the_class_baseline_when_a_no_classes_run_is_given_f
     m = run_eval([tmp_path / "pred"], toy_world, tmp_path / "ev", SMALL,
                  baseline_dirs=[tmp_path / "agnostic", tmp_path / "classes"], progress=False)
     assert m["baseline"]["method"] == "baseline"
+    assert m["baseline_no_classes"]["method"] == "baseline_no_classes"
+    assert m["baseline_no_classes"].keys() == m["baseline"].keys()
     assert [r["method"] for r in m["runs"]] == ["pixarmesh", "baseline_no_classes", "baseline"]
 
 

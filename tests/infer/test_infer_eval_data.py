@@ -46,6 +46,6 @@ def test_baseline_reads_aligned_depth_and_grounded_sam_masks(processed_toy_world
     assert all(o.class_name == names[o.index] for o in pm_run.objects)
     assert summary["inputs"]["source"] == "eval-data"
     assert run_label({"method": "baseline", "inputs": pm_run.inputs}) == \
-        "Baseline (class means) (aligned Depth Pro depth, Grounded-SAM masks)"
+        "Baseline, oracle (GT classes) (aligned Depth Pro depth, Grounded-SAM masks)"
     # a rerun into the same folder resumes (the recorded inputs round-trip)
     assert baseline(str(world), str(tmp_path / "pm"), depth="pred", masks="pred", eval_data=str(ed))["images"]["skipped"] == 1
