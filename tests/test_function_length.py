@@ -24,7 +24,6 @@ WHOLE = "# whole:"
 KNOWN_LONG: dict[str, int] = {
     "pixarmesh/cli.py:build_parser": 138,  # one subparser block per subcommand
     "pixarmesh/models/generate.py:generate_tokens": 116,  # per-row state in 8 parallel tensors
-    "pixarmesh/preprocess/_planar_core.py:collapse_flat": 207,  # the numba collapse loop
     "pixarmesh/tokenizers/_bpt_patches.py:fan_patches": 89,
     "pixarmesh/tokenizers/_edgerunner_traversal.py:traverse": 85,
 }
