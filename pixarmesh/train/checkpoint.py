@@ -33,15 +33,14 @@ from pathlib import Path
 import torch
 from safetensors.torch import load_file
 
-from pixarmesh.errors import UserError
 from pixarmesh.io import atomic_dir, atomic_write_text
 from pixarmesh.models.weights import (
     META,
     WEIGHTS,
     LoadReport,
+    WeightLoadError,
     check_files,
     file_sha256,
-    WeightLoadError,
     load_report,
     load_state_into,
     read_weights,
