@@ -12,8 +12,9 @@ allowed in a row's state are set to -inf, then ``state = next_state[state, token
 finished sequence parses. Logit rows past the grammar's ids (a padded vocabulary) are dropped first,
 so padding ids are never generated. With `model.decode_constraint: official` the DFA is the released
 EdgeRunner's constraint instead (`official_decoding.official_grammar`), the sequence is read as the
-release reads it and each object records which of the two it was generated under (`decoding`). Sampling: greedy (``temperature=0``), temperature, top-k, top-p, drawn from
-a seeded `torch.Generator`.
+release reads it, the layout is greedy even when sampling (as the release decodes it) and each
+object records which of the two it was generated under (`decoding`). Sampling: greedy
+(``temperature=0``), temperature, top-k, top-p, drawn from a seeded `torch.Generator`.
 
 `generate_tokens` works on a decoder condition; `generate_objects` runs the full model on a batch
 and returns, per object, the tokens and the decoded pose corners and canonical mesh (with a failure
@@ -29,7 +30,12 @@ import numpy as np
 import torch
 
 from pixarmesh.models.decoder import Decoder
-from pixarmesh.models.official_decoding import official_cleanup, official_grammar, parse_official
+from pixarmesh.models.official_decoding import (
+    layout_tokens,
+    official_cleanup,
+    official_grammar,
+    parse_official,
+)
 from pixarmesh.tokenizers.sequence import parse_object_sequence
 
 __all__ = ["SamplingConfig", "generate_tokens", "generate_objects", "GeneratedObject", "filter_logits"]
@@ -50,6 +56,10 @@ class SamplingConfig:
     # top-k / top-p on the raw logits, then the temperature (the released BPT's order, official-weights.md
     # §3.3 B11); False: temperature first. Set by generate_objects under model.decode_constraint: official
     filter_first: bool = False
+    # the first `greedy_tokens` tokens after <bos> are chosen greedily whatever the temperature (the
+    # released inference decodes the layout with do_sample=False and samples only the mesh). Set by
+    # generate_objects under model.decode_constraint: official to the layout length
+    greedy_tokens: int = 0
 
 
 def filter_logits(logits: torch.Tensor, top_k: int = 0, top_p: float = 1.0) -> torch.Tensor:
@@ -114,6 +124,7 @@ def generate_tokens(decoder: Decoder, cond: torch.Tensor, bos_id: int, grammar=N
             accepting[stop_state] = True
         state = torch.full((b,), grammar.start, dtype=torch.long, device=device)
     stop = torch.tensor(list(stop_ids), dtype=torch.long, device=device)
+    greedy = dataclasses.replace(s, temperature=0.0)
 
     cap = s.max_new_tokens
     if prefix is None:
@@ -157,7 +168,7 @@ def generate_tokens(decoder: Decoder, cond: torch.Tensor, bos_id: int, grammar=N
             # rows done since the last check ride along until it (their tokens land past their end and are
             # never read); finite logits keep their draw valid in the dead state
             logits = logits.masked_fill(~alive[:, None], 0.0)
-        tok = _choose(logits, s, gen)  # (B_live,)
+        tok = _choose(logits, greedy if step <= s.greedy_tokens else s, gen)  # (B_live,)
         out[rows, step] = tok
         end = torch.where(alive, step + 1, end)
         if grammar is not None:
@@ -224,7 +235,7 @@ def generate_objects(model, batch: dict, tokenizer, sampling: SamplingConfig | N
         cond = model.encode(batch)
         if decoding == "official":
             g = official_grammar(tokenizer, model.decoder.wte.num_embeddings)
-            s = dataclasses.replace(s, filter_first=True)
+            s = dataclasses.replace(s, filter_first=True, greedy_tokens=layout_tokens(tokenizer))
         else:
             g = tokenizer.grammar()
         rows = generate_tokens(model.decoder, cond, tokenizer.bos_id, g, s,

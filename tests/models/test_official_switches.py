@@ -1,16 +1,24 @@
 """The official-compatibility switches by hand-worked examples: face buckets, vocabulary padding under
 the grammar, centre padding and its uv, the released decoding constraint (against the counter rule of
-official-weights.md §3.1 E14, re-implemented here) and the released mesh clean-up."""
+official-weights.md §3.1 E14, re-implemented here), its greedy layout under sampling and the released
+mesh clean-up."""
 
 from __future__ import annotations
 
 import numpy as np
 import torch
+from model_helpers import synthetic_batch, tiny_config
 
 from pixarmesh.geometry.camera import pad_offset, uv_for_grid_sample
 from pixarmesh.models.decoder import Decoder
-from pixarmesh.models.generate import SamplingConfig, generate_tokens
-from pixarmesh.models.official_decoding import official_cleanup, official_grammar, parse_official
+from pixarmesh.models.generate import SamplingConfig, generate_objects, generate_tokens
+from pixarmesh.models.official_decoding import (
+    layout_tokens,
+    official_cleanup,
+    official_grammar,
+    parse_official,
+)
+from pixarmesh.models.pixarmesh import build_model
 from pixarmesh.schema import ModelConfig
 from pixarmesh.tokenizers import build_tokenizer
 
@@ -130,3 +138,22 @@ def test_official_cleanup_merges_dedups_and_winds_outward():
     assert np.isclose(volume, 1 / 6)  # every face outward: the signed volume is the tetrahedron's
     edges = {(int(a), int(b)) for f in out_f for a, b in ((f[0], f[1]), (f[1], f[2]), (f[2], f[0]))}
     assert len(edges) == 12 and all((b, a) in edges for a, b in edges)  # each edge once each way
+
+
+def test_official_decoding_keeps_the_layout_greedy_when_sampling():
+    """OFF:scripts/infer.py decodes the layout with do_sample=False and samples only the mesh: under
+    `decode_constraint: official` a sampled run's layout tokens are the greedy run's."""
+    for name, conditioning in (("edgerunner", "prefix"), ("bpt", "cross_attention")):
+        tok = build_tokenizer(name, resolution=16, **({"blocks_per_axis": 4} if name == "bpt" else {}))
+        torch.manual_seed(0)
+        model = build_model(tiny_config(conditioning=conditioning, decode_constraint="official"), tok).eval()
+        batch = synthetic_batch(tok, objects_per_image=(2, 1))
+        n = layout_tokens(tok)
+        greedy = generate_objects(model, batch, tok, SamplingConfig(max_new_tokens=n + 4), stage1=True)
+        hot = SamplingConfig(temperature=50.0, max_new_tokens=n + 4, seed=1)
+        sampled = generate_objects(model, batch, tok, hot, stage1=True)
+        for g, s in zip(greedy, sampled, strict=True):
+            assert s.decoding == "official"
+            np.testing.assert_array_equal(s.tokens[: n + 1], g.tokens[: n + 1])
+        free = generate_tokens(model.decoder, model.encode(batch), tok.bos_id, None, hot)  # no layout rule
+        assert any(not np.array_equal(f["tokens"][: n + 1], g.tokens[: n + 1]) for f, g in zip(free, greedy, strict=True))
