@@ -200,6 +200,10 @@ def test_errors_name_the_field_or_the_missing_part(tmp_path):
     (tmp_path / "decoder" / "config.json").write_text(json.dumps(dict(cfg, do_layer_norm_before=False)))
     with pytest.raises(WeightLoadError, match="do_layer_norm_before=False"):
         import_weights("bpt", tmp_path / "decoder", tmp_path / "r3", encoder=tmp_path / "encoder", config=TINY)
+    for key in ("vocab_size", "max_position_embeddings"):  # a size the tensors contradict is not ignored
+        (tmp_path / "decoder" / "config.json").write_text(json.dumps(dict(cfg, **{key: cfg[key] + 1})))
+        with pytest.raises(WeightLoadError, match=f"config.json: {key}={cfg[key] + 1} contradicts"):
+            import_weights("bpt", tmp_path / "decoder", tmp_path / "r3", encoder=tmp_path / "encoder", config=TINY)
     torch.save({"model": {"a": 1}}, tmp_path / "bad.pt")
     with pytest.raises(WeightLoadError, match=r"bad\.pt: not a state dict"):
         import_weights("bpt", tmp_path / "bad.pt", tmp_path / "r4", config=TINY)

@@ -144,9 +144,10 @@ def test_sharded_and_bin_sources_read_the_same(tmp_path, official):
 def test_unrepresentable_config_names_the_field(tmp_path):
     official_checkpoint(tmp_path / "src")
     cfg = json.loads((tmp_path / "src" / "config.json").read_text())
-    for key, value in (("activation_function", "silu"), ("word_embed_proj_dim", 16)):
+    contradicting = (("vocab_size", cfg["vocab_size"] - 1), ("max_position_embeddings", cfg["max_position_embeddings"] + 1))
+    for key, value in (("activation_function", "silu"), ("word_embed_proj_dim", 16), *contradicting):
         (tmp_path / "src" / "config.json").write_text(json.dumps({**cfg, key: value}))
-        with pytest.raises(WeightLoadError, match=key):
+        with pytest.raises(WeightLoadError, match=f"config.json: {key}="):
             import_weights("edgerunner", tmp_path / "src", tmp_path / "run", config=TINY)
         assert not (tmp_path / "run").exists()  # nothing half-written
 

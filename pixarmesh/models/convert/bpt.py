@@ -37,7 +37,7 @@ import re
 
 import torch
 
-from pixarmesh.models.convert.edgerunner import CanonicalView, _Mapper
+from pixarmesh.models.convert.edgerunner import CanonicalView, _Mapper, check_rows
 from pixarmesh.models.convert.report import ImportReport
 from pixarmesh.models.decoder import padded_vocab
 from pixarmesh.models.weights import WeightLoadError
@@ -151,6 +151,8 @@ def _decoder_settings(cfg: dict | None, view, report: ImportReport, where: str, 
         if key in cfg and cfg[key] != want:
             raise WeightLoadError(f"{where}: {key}={cfg[key]!r} cannot be represented with these tensors "
                                   f"(the model needs {want!r})")
+    check_rows(cfg, where, "vocab_size", emb[0], "token_embed.weight")
+    check_rows(cfg, where, "max_position_embeddings", view("abs_pos_emb.weight")[0], "abs_pos_emb.weight")
     out["dropout"] = float(cfg.get("dropout", 0.0))
     report.setting("dropout", out["dropout"], "config.json dropout")
     return out

@@ -79,6 +79,12 @@ def _need(cfg: dict, key: str, where: str):
     return cfg[key]
 
 
+def check_rows(cfg: dict, where: str, key: str, rows: int, tensor: str, also: tuple[int, ...] = ()) -> None:
+    """A config.json size `key` must give the row count `rows` of `tensor` (or one of `also`)."""
+    if key in cfg and cfg[key] != rows and cfg[key] not in also:
+        raise WeightLoadError(f"{where}: {key}={cfg[key]!r} contradicts the tensors ({tensor} has {rows} rows)")
+
+
 def _decoder_settings(cfg: dict | None, shape, report: ImportReport, where: str) -> dict:
     """Decoder fields from the OPT config.json (or, upstream, from the shapes and EdgeRunner's code)."""
     emb = shape("model.decoder.embed_tokens.weight")
@@ -113,6 +119,9 @@ def _decoder_settings(cfg: dict | None, shape, report: ImportReport, where: str)
     if layers != out["n_layer"] or emb[1] != hidden:
         raise WeightLoadError(f"{where}: config.json says {out['n_layer']} layers of {hidden} but the tensors "
                               f"have {layers} of {emb[1]}")
+    check_rows(cfg, where, "vocab_size", emb[0], "model.decoder.embed_tokens.weight")
+    pos = shape("model.decoder.embed_positions.weight")[0]  # a stock HF OPT table has 2 offset rows more
+    check_rows(cfg, where, "max_position_embeddings", pos, "model.decoder.embed_positions.weight", also=(pos - 2,))
     return out
 
 
