@@ -54,7 +54,8 @@ class SamplingConfig:
     # depends on it as it does on the batch's rows, since finished rows still draw until the check
     sync_every: int = 32
     # top-k / top-p on the raw logits, then the temperature (the released BPT's order, official-weights.md
-    # §3.3 B11); False: temperature first. Set by generate_objects under model.decode_constraint: official
+    # §3.3 B11); False: temperature first (HF generate's order, the released EdgeRunner's). Set by
+    # generate_objects for BPT under model.decode_constraint: official
     filter_first: bool = False
     # the first `greedy_tokens` tokens after <bos> are chosen greedily whatever the temperature (the
     # released inference decodes the layout with do_sample=False and samples only the mesh). Set by
@@ -235,7 +236,9 @@ def generate_objects(model, batch: dict, tokenizer, sampling: SamplingConfig | N
         cond = model.encode(batch)
         if decoding == "official":
             g = official_grammar(tokenizer, model.decoder.wte.num_embeddings)
-            s = dataclasses.replace(s, filter_first=True, greedy_tokens=layout_tokens(tokenizer))
+            # BPT's x-transformers filters the raw logits before the temperature; EdgeRunner's HF
+            # generate applies the temperature first (TemperatureLogitsWarper before top-k / top-p)
+            s = dataclasses.replace(s, filter_first=tokenizer.name == "bpt", greedy_tokens=layout_tokens(tokenizer))
         else:
             g = tokenizer.grammar()
         rows = generate_tokens(model.decoder, cond, tokenizer.bos_id, g, s,

@@ -157,3 +157,22 @@ def test_official_decoding_keeps_the_layout_greedy_when_sampling():
             np.testing.assert_array_equal(s.tokens[: n + 1], g.tokens[: n + 1])
         free = generate_tokens(model.decoder, model.encode(batch), tok.bos_id, None, hot)  # no layout rule
         assert any(not np.array_equal(f["tokens"][: n + 1], g.tokens[: n + 1]) for f, g in zip(free, greedy, strict=True))
+
+
+def test_official_sampling_order_is_each_releases(monkeypatch):
+    """Top-p after the temperature for EdgeRunner (HF generate's warper order), before it for BPT
+    (x-transformers' filter_logits_fn, then the temperature; official-weights.md §3.3 B11)."""
+    import pixarmesh.models.generate as gen
+
+    seen = []
+    choose = gen._choose
+    monkeypatch.setattr(gen, "_choose", lambda logits, s, g: seen.append(s.filter_first) or choose(logits, s, g))
+    for name, conditioning, want in (("edgerunner", "prefix", False), ("bpt", "cross_attention", True)):
+        tok = build_tokenizer(name, resolution=16, **({"blocks_per_axis": 4} if name == "bpt" else {}))
+        torch.manual_seed(0)
+        model = build_model(tiny_config(conditioning=conditioning, decode_constraint="official"), tok).eval()
+        seen.clear()
+        n = layout_tokens(tok)
+        generate_objects(model, synthetic_batch(tok, objects_per_image=(1,)),
+                         tok, SamplingConfig(temperature=0.5, top_p=0.9, max_new_tokens=n + 6))
+        assert seen[n:] and set(seen[n:]) == {want}  # the mesh tokens, after the greedy layout
