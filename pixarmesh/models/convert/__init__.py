@@ -6,7 +6,8 @@
 folder in the Hugging Face layout, a file, or a hub id from the local cache), converts them with the
 variant's mapping module (`edgerunner.py`, `bpt.py`; one module per variant, each with a
 `convert(sources, cfg, tokenizer, build)` and optionally a `prepare_config(cfg, sources)` for the
-settings the weights fix before the model is built, e.g. BPT's tokenizer) into the state dict of a freshly built model (every key, every shape
+settings the weights fix before the model is built, e.g. BPT's tokenizer; what both share is in
+`common.py`) into the state dict of a freshly built model (every key, every shape
 checked), and writes
 
     RUN_DIR/config.yaml                          the resolved config (the source's settings applied)

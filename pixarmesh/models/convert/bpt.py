@@ -37,16 +37,25 @@ import re
 
 import torch
 
-from pixarmesh.models.convert.edgerunner import CanonicalView, _Mapper, check_rows
+from pixarmesh.models.convert.common import (
+    ENC,
+    CanonicalView,
+    Mapper,
+    check_rows,
+    complete,
+    map_context,
+    rename,
+    resolve_model_config,
+    source_form,
+)
 from pixarmesh.models.convert.report import ImportReport
 from pixarmesh.models.decoder import padded_vocab
 from pixarmesh.models.weights import WeightLoadError
 
-__all__ = ["detect_form", "canonical_name", "prepare_config", "model_settings", "map_tensors", "allowed_new",
+__all__ = ["detect_form", "canonical_name", "prepare_config", "model_settings", "map_tensors", "convert",
            "OFFICIAL_SETTINGS"]
 
-ENC = "cond_encoder.encoder."  # the Michelangelo PointCloudEncoder inside PixARMesh-BPT
-MICHE = ENC + "encoder."  # its CrossAttentionEncoder
+MICHE = ENC + "encoder."  # the Michelangelo PointCloudEncoder's CrossAttentionEncoder inside PixARMesh-BPT
 UPSTREAM = (("conditioner.point_encoder.model.shape_model.", ENC), ("conditioner.cond_head_proj.", "projector.cond_head_proj."),
             ("conditioner.cond_proj.", "projector.cond_proj."))
 UNUSED = {ENC + "pre_kl.": "the VAE's KL projection (Michelangelo pre_kl): computed but unused by PixARMesh-BPT",
@@ -69,28 +78,15 @@ def detect_form(decoder_names: list[str], has_encoder: bool) -> str:
     names = set(decoder_names)
     if "sos_token" not in names or "token_embed.weight" not in names:
         raise WeightLoadError("the source is not a BPT decoder: it has no sos_token / token_embed.weight")
-    if any(n.startswith("conditioner.") for n in names):
-        return "upstream"
-    if any(n.startswith(MICHE) for n in names):
-        if has_encoder:
-            raise WeightLoadError("the decoder source already holds the point encoder (cond_encoder.encoder.*): "
-                                  "a PixARMesh-BPT checkpoint takes no --encoder")
-        return "pixarmesh"
-    if not has_encoder:
-        raise WeightLoadError("the source holds no point encoder (cond_encoder.encoder.* or conditioner.*): "
-                              "give the base pair's encoder folder (miche-encoder-bpt) with --encoder")
-    return "base"
+    return source_form(names, has_encoder, "conditioner.", MICHE, "PixARMesh-BPT", "conditioner.",
+                       " (miche-encoder-bpt)")
 
 
 def canonical_name(role: str, name: str, form: str) -> str:
     """The PixARMesh-BPT name of source tensor `name` (role "decoder" or "encoder")."""
     if role == "encoder":
         return ENC + name
-    if form == "upstream":
-        for old, new in UPSTREAM:
-            if name.startswith(old):
-                return new + name[len(old):]
-    return name
+    return rename(name, UPSTREAM) if form == "upstream" else name
 
 
 def _why_unused(canon: str) -> str | None:
@@ -211,15 +207,7 @@ def model_settings(dec_cfg, enc_cfg, view, report: ImportReport, tok, where: str
     return out
 
 
-def allowed_new(form: str) -> set[str]:
-    """Model tensors an import of `form` may leave new: what the paper adds to the BPT base."""
-    if form == "pixarmesh":
-        return set()
-    return {"point_encoder.image_proj.weight", "point_encoder.image_proj.bias", "context.attn.in_proj_weight",
-            "context.attn.in_proj_bias", "context.attn.out_proj.weight", "context.attn.out_proj.bias"}
-
-
-def _embeddings(m: _Mapper, view, init: dict, tok) -> None:
+def _embeddings(m: Mapper, view, init: dict, tok) -> None:
     """Token and position tables with the start vector and the id-range vectors folded in (module doc)."""
     t = view.get("token_embed.weight")
     rows, have = init["decoder.wte.weight"].shape[0], t.shape[0]
@@ -242,7 +230,7 @@ def _embeddings(m: _Mapper, view, init: dict, tok) -> None:
                what=f"row {tok.sep_id} is <sep>, the rest vocabulary padding, never generated")
 
 
-def _map_decoder(m: _Mapper, init: dict) -> None:
+def _map_decoder(m: Mapper, init: dict) -> None:
     n = sum(1 for k in init if k.startswith("decoder.blocks.") and k.endswith(".ln_1.weight"))
     for i in range(n):
         a, c, f, dst = f"decoder.layers.{3 * i}.", f"decoder.layers.{3 * i + 1}.", f"decoder.layers.{3 * i + 2}.", f"decoder.blocks.{i}."
@@ -275,7 +263,7 @@ def _packed(view, names: list[str], parts: list[int], heads: int) -> torch.Tenso
                       for n, p in zip(names, parts, strict=True)])
 
 
-def _attention(m: _Mapper, view, dst: str, src: str, packs: list[tuple[str, int]], heads: int) -> None:
+def _attention(m: Mapper, view, dst: str, src: str, packs: list[tuple[str, int]], heads: int) -> None:
     """``nn.MultiheadAttention`` `dst` from Michelangelo's attention `src` (`packs`: c_q / c_kv / c_qkv
     with their parts per head, whose rows are regrouped to [q; k; v] of all heads)."""
     names, parts = [f"{src}{n}.weight" for n, _ in packs], [p for _, p in packs]
@@ -286,7 +274,7 @@ def _attention(m: _Mapper, view, dst: str, src: str, packs: list[tuple[str, int]
     if all(b in view.names for b in biases):  # qkv_bias=True in the encoder's config
         m.put(dst + "in_proj_bias", biases, _packed(view, biases, parts, heads), "permuted", "regrouped as the weight rows")
     else:
-        with torch.no_grad():  # in place, as `_Mapper.put` writes every tensor
+        with torch.no_grad():  # in place, as `Mapper.put` writes every tensor
             m.out[dst + "in_proj_bias"] = m.init[dst + "in_proj_bias"].zero_()
         m.report.filled(dst + "in_proj_bias", "zero-filled", "the official q/k/v projections have no bias "
                         "(qkv_bias=False): zero is the same function")
@@ -294,7 +282,7 @@ def _attention(m: _Mapper, view, dst: str, src: str, packs: list[tuple[str, int]
         m.copy(f"{dst}out_proj.{part}", f"{src}c_proj.{part}")
 
 
-def _map_encoder(m: _Mapper, view, init: dict, heads: int) -> None:
+def _map_encoder(m: Mapper, view, init: dict, heads: int) -> None:
     e, p = MICHE, "point_encoder."
     m.copy(p + "queries", e + "query")
     pairs = [("input_proj", "input_proj"), ("cross_attn.ln_1", "cross.ln_q"), ("cross_attn.ln_2", "ln_in"),
@@ -313,16 +301,12 @@ def _map_encoder(m: _Mapper, view, init: dict, heads: int) -> None:
         for a, b in pairs:
             m.copy(f"{p}{b}.{part}", f"{e}{a}.{part}")
     _attention(m, view, p + "cross.attn.", e + "cross_attn.attn.", [("c_q", 1), ("c_kv", 2)], heads)
-    c = "ctx_aggregator.cross_attn."
-    if c + "in_proj_weight" in view.names:
-        for a, b in (("in_proj_weight", "attn.in_proj_weight"), ("in_proj_bias", "attn.in_proj_bias"),
-                     ("out_proj.weight", "attn.out_proj.weight"), ("out_proj.bias", "attn.out_proj.bias")):
-            m.copy("context." + b, c + a)
+    map_context(m, view)
 
 
 def map_tensors(view, init: dict[str, torch.Tensor], report: ImportReport, tok, heads: int) -> dict[str, torch.Tensor]:
     """The model state dict from the source (`init`: the freshly built model's, for new tensors and shapes)."""
-    m = _Mapper(view, init, report)
+    m = Mapper(view, init, report)
     for canon in sorted(view.names):
         why = _why_unused(canon)
         if why is not None:
@@ -344,7 +328,7 @@ def convert(sources: dict, cfg, tokenizer, build) -> tuple[object, dict, ImportR
         raise WeightLoadError(f"a BPT checkpoint needs tokenizer.name bpt, got {tokenizer.name!r}")
     form = detect_form(list(sources["decoder"].tensors), "encoder" in sources)
     report = ImportReport("bpt", form, {r: str(s.path) for r, s in sources.items()})
-    view = CanonicalView(sources, form, canonical=canonical_name)
+    view = CanonicalView(sources, form, canonical_name)
     dec_cfg = sources["decoder"].config
     enc_cfg = sources["encoder"].config if "encoder" in sources else None
     if form == "base" and dec_cfg is None:
@@ -355,11 +339,7 @@ def convert(sources: dict, cfg, tokenizer, build) -> tuple[object, dict, ImportR
     report.setting("data.point_normals", normals, "encoder input_proj columns (3 + 6F + 3 with normals)")
     if "image_channels" not in fields:  # a base encoder: the image-feature projection is the paper's addition
         report.setting("image_features", cfg.model.image_features, "the base config (the source has no extra_feat_proj)")
-    try:
-        model_cfg = dataclasses.replace(cfg.model, **fields)
-        model_cfg.validate()
-    except (TypeError, ValueError) as e:
-        raise WeightLoadError(f"the source's settings do not make a valid model config: {e}") from None
+    model_cfg = resolve_model_config(cfg, fields)
     cfg = dataclasses.replace(cfg, model=model_cfg, data=dataclasses.replace(cfg.data, point_normals=normals))
     if (cfg.data.object_points, cfg.data.normal_estimator) != (4096, "knn"):  # data the tensors do not fix
         report.notes.append(f"the base config samples {cfg.data.object_points} object points with "
@@ -367,17 +347,4 @@ def convert(sources: dict, cfg, tokenizer, build) -> tuple[object, dict, ImportR
                             f"normals (--config configs/models/bpt.yaml)")
     init = build(cfg).state_dict()
     state = map_tensors(view, init, report, tokenizer, model_cfg.encoder_heads)
-    for key in init:
-        if key not in state:
-            report.new(key, _why_new(key))
-            state[key] = init[key]
-    report.check(view.source_keys(), {k: tuple(v.shape) for k, v in init.items()}, allowed_new(form))
-    return cfg, state, report
-
-
-def _why_new(key: str) -> str:
-    if key.startswith("point_encoder.image_proj."):
-        return "the image-feature projection the paper adds to the base encoder (extra_feat_proj)"
-    if key.startswith("context."):
-        return "the context aggregator the paper adds to the base"
-    return "no source tensor maps to it"
+    return cfg, complete(view, init, state, report), report

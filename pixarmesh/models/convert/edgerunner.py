@@ -26,13 +26,23 @@ import re
 
 import torch
 
+from pixarmesh.models.convert.common import (
+    ENC,
+    CanonicalView,
+    Mapper,
+    check_rows,
+    complete,
+    map_context,
+    rename,
+    resolve_model_config,
+    source_form,
+)
 from pixarmesh.models.convert.report import ImportReport
 from pixarmesh.models.decoder import padded_vocab
 from pixarmesh.models.weights import WeightLoadError
 
-__all__ = ["detect_form", "canonical_name", "model_settings", "map_tensors", "allowed_new", "OFFICIAL_SETTINGS"]
+__all__ = ["detect_form", "canonical_name", "model_settings", "map_tensors", "convert", "OFFICIAL_SETTINGS"]
 
-ENC = "cond_encoder.encoder."
 # Upstream ArAE prefixes -> PixARMesh-EdgeRunner names (longest first).
 UPSTREAM = (("mesh_decoder.model.embd.", "model.decoder.embed_tokens."), ("mesh_decoder.model.", "model.decoder."),
             ("mesh_decoder.lm_head.", "lm_head."), ("point_encoder.", ENC), ("proj_cond.", "projector.cond_proj."),
@@ -48,41 +58,20 @@ OFFICIAL_SETTINGS = {"image_pad": "center", "grid_padding": "zeros", "uv_frame":
 
 
 def detect_form(decoder_names: list[str], has_encoder: bool) -> str:
-    names = set(decoder_names)
-    if any(n.startswith("mesh_decoder.") for n in names):
-        return "upstream"
-    if any(n.startswith(ENC) for n in names):
-        if has_encoder:
-            raise WeightLoadError("the decoder source already holds the point encoder (cond_encoder.encoder.*): "
-                                  "a PixARMesh-EdgeRunner checkpoint takes no --encoder")
-        return "pixarmesh"
-    if not has_encoder:
-        raise WeightLoadError("the source holds no point encoder (cond_encoder.encoder.* or point_encoder.*): "
-                              "give the base pair's encoder folder with --encoder")
-    return "base"
+    return source_form(set(decoder_names), has_encoder, "mesh_decoder.", ENC, "PixARMesh-EdgeRunner", "point_encoder.", "")
 
 
 def canonical_name(role: str, name: str, form: str) -> str:
     """The PixARMesh-EdgeRunner name of source tensor `name` (role "decoder" or "encoder")."""
     if role == "encoder":
         return ENC + name
-    if form == "upstream":
-        for old, new in UPSTREAM:
-            if name.startswith(old):
-                return new + name[len(old):]
-    return name
+    return rename(name, UPSTREAM) if form == "upstream" else name
 
 
 def _need(cfg: dict, key: str, where: str):
     if key not in cfg:
         raise WeightLoadError(f"{where}: config.json has no {key!r}")
     return cfg[key]
-
-
-def check_rows(cfg: dict, where: str, key: str, rows: int, tensor: str, also: tuple[int, ...] = ()) -> None:
-    """A config.json size `key` must give the row count `rows` of `tensor` (or one of `also`)."""
-    if key in cfg and cfg[key] != rows and cfg[key] not in also:
-        raise WeightLoadError(f"{where}: {key}={cfg[key]!r} contradicts the tensors ({tensor} has {rows} rows)")
 
 
 def _decoder_settings(cfg: dict | None, shape, report: ImportReport, where: str) -> dict:
@@ -188,51 +177,6 @@ def model_settings(dec_cfg: dict | None, enc_cfg: dict | None, shape, report: Im
     return out
 
 
-def allowed_new(form: str) -> set[str]:
-    """Model tensors an import of `form` may leave new: what the paper adds to the EdgeRunner base."""
-    if form == "pixarmesh":
-        return set()
-    return {"point_encoder.image_proj.weight", "point_encoder.image_proj.bias", "context.attn.in_proj_weight",
-            "context.attn.in_proj_bias", "context.attn.out_proj.weight", "context.attn.out_proj.bias"}
-
-
-class CanonicalView:
-    """Source tensors of one import under their PixARMesh-EdgeRunner names: shape(), get(), origin()."""
-
-    def __init__(self, sources: dict, form: str, canonical=None):
-        """`canonical(role, name, form)`: the variant's naming (default: `canonical_name`, EdgeRunner's)."""
-        canonical = canonical or canonical_name
-        self.form = form
-        self._where: dict[str, tuple[str, str]] = {}  # canonical -> (role, source name)
-        self._sources = sources  # role -> Source
-        for role, src in sources.items():
-            for name in src.tensors:
-                canon = canonical(role, name, form)
-                if canon in self._where:
-                    raise WeightLoadError(f"{canon} comes from both {self._where[canon]} and {(role, name)}")
-                self._where[canon] = (role, name)
-        self.names = set(self._where)
-
-    def __call__(self, canon: str) -> tuple[int, ...]:
-        return self.shape(canon)
-
-    def shape(self, canon: str) -> tuple[int, ...]:
-        role, name = self.origin(canon)
-        return self._sources[role].shape(name)
-
-    def origin(self, canon: str) -> tuple[str, str]:
-        if canon not in self._where:
-            raise WeightLoadError(f"the source has no tensor {canon!r} (form {self.form})")
-        return self._where[canon]
-
-    def get(self, canon: str) -> torch.Tensor:
-        role, name = self.origin(canon)
-        return self._sources[role].tensors[name].float()
-
-    def source_keys(self) -> list[str]:
-        return [f"{role}:{name}" for role, name in self._where.values()]
-
-
 def _check_basis(basis: torch.Tensor, report: ImportReport) -> None:
     """The official PointEmbed basis must be block-diagonal 2^k pi: the project computes it, not loads it.
 
@@ -254,50 +198,11 @@ def _check_basis(basis: torch.Tensor, report: ImportReport) -> None:
                             f"model uses the exact frequencies")
 
 
-class _Mapper:
-    def __init__(self, view: CanonicalView, init: dict, report: ImportReport):
-        self.view, self.init, self.report, self.out = view, init, report, {}
-
-    def put(self, key: str, canons: list[str], tensor: torch.Tensor, action: str, detail: str = "") -> None:
-        want = tuple(self.init[key].shape)
-        if tuple(tensor.shape) != want:
-            raise WeightLoadError(f"{', '.join(canons)} {tuple(tensor.shape)} does not fit {key} {want}")
-        origins = [self.view.origin(c) for c in canons]
-        shapes = [self.view.shape(c) for c in canons]
-        role = origins[0][0]
-        self.report.consumed(role, [n for _, n in origins], shapes, action, key, detail)
-        target = self.init[key]  # the built model's own tensor: written in place, so one copy is held
-        with torch.no_grad():
-            target.copy_(tensor)
-        self.out[key] = target
-
-    def copy(self, key: str, canon: str, action: str = "renamed", fn=None, detail: str = "") -> None:
-        t = self.view.get(canon)
-        self.put(key, [canon], fn(t) if fn else t, action, detail)
-
-    def cat(self, key: str, canons: list[str]) -> None:
-        self.put(key, canons, torch.cat([self.view.get(c) for c in canons], dim=0), "concatenated",
-                 "rows in the order " + ", ".join(c.rsplit(".", 2)[-2] for c in canons))
-
-    def rows(self, key: str, canon: str, skip: int = 0, what: str = "") -> None:
-        """Rows of a table: source rows from `skip` on, sliced or padded with new rows to the model's count."""
-        t = self.view.get(canon)[skip:]
-        have, want = t.shape[0], self.init[key].shape[0]
-        if have >= want:
-            action = "renamed" if have == want and not skip else "sliced"
-            detail = f"source rows {skip}..{skip + want - 1}" + (f" ({what})" if what else "")
-            self.put(key, [canon], t[:want], action, detail if action == "sliced" else "")
-        else:
-            fill = self.init[key][have:].clone()  # the model's own initial rows (put overwrites init in place)
-            self.put(key, [canon], torch.cat([t, fill]), "padded",
-                     f"rows {have}..{want - 1} new (not in the source){': ' + what if what else ''}")
-
-
 def map_tensors(view: CanonicalView, init: dict[str, torch.Tensor], report: ImportReport, sep_id: int,
                 dec_cfg: dict | None) -> dict[str, torch.Tensor]:
     """The model state dict from the source. `init`: the freshly built model's state dict, whose
     tensors are overwritten in place (its values stay for new tensors and new rows)."""
-    m = _Mapper(view, init, report)
+    m = Mapper(view, init, report)
     d = "model.decoder."
     pad_note = f"row {sep_id} is <sep>, the rest vocabulary padding, never generated"
     m.rows("decoder.wte.weight", d + "embed_tokens.weight", what=pad_note)
@@ -326,7 +231,7 @@ def map_tensors(view: CanonicalView, init: dict[str, torch.Tensor], report: Impo
     return m.out
 
 
-def _map_encoder(m: _Mapper, view: CanonicalView, init: dict) -> None:
+def _map_encoder(m: Mapper, view: CanonicalView, init: dict) -> None:
     e, p = ENC, "point_encoder."
     m.copy(p + "queries", e + "query_embed", "squeezed", lambda t: t[0], "[1, L, W] -> [L, W]")
     basis = view.get(e + "point_embed.basis")
@@ -349,11 +254,7 @@ def _map_encoder(m: _Mapper, view: CanonicalView, init: dict) -> None:
             m.copy(f"{p}{b}.{part}", f"{e}{a}.{part}")
     m.cat(p + "cross.attn.in_proj_weight", [f"{e}cross_att.att.{x}_proj.weight" for x in "qkv"])
     m.cat(p + "cross.attn.in_proj_bias", [f"{e}cross_att.att.{x}_proj.bias" for x in "qkv"])
-    c = "ctx_aggregator.cross_attn."
-    if c + "in_proj_weight" in view.names:
-        for a, b in (("in_proj_weight", "attn.in_proj_weight"), ("in_proj_bias", "attn.in_proj_bias"),
-                     ("out_proj.weight", "attn.out_proj.weight"), ("out_proj.bias", "attn.out_proj.bias")):
-            m.copy("context." + b, c + a)
+    map_context(m, view)
 
 
 def convert(sources: dict, cfg, tokenizer, build) -> tuple[object, dict, ImportReport]:
@@ -368,7 +269,7 @@ def convert(sources: dict, cfg, tokenizer, build) -> tuple[object, dict, ImportR
         raise WeightLoadError(f"an EdgeRunner checkpoint needs tokenizer.name edgerunner, got {tokenizer.name!r}")
     form = detect_form(list(sources["decoder"].tensors), "encoder" in sources)
     report = ImportReport("edgerunner", form, {r: str(s.path) for r, s in sources.items()})
-    view = CanonicalView(sources, form)
+    view = CanonicalView(sources, form, canonical_name)
     dec_cfg = sources["decoder"].config
     enc_cfg = sources["encoder"].config if "encoder" in sources else None
     if form == "pixarmesh":
@@ -379,28 +280,10 @@ def convert(sources: dict, cfg, tokenizer, build) -> tuple[object, dict, ImportR
                             where=str(sources["decoder"].path / "config.json"), base_heads=cfg.model.encoder_heads)
     if "image_channels" not in fields:  # a base encoder: the image-feature projection is the paper's addition
         report.setting("image_features", cfg.model.image_features, "the base config (the source has no extra_feat_proj)")
-    try:
-        model_cfg = dataclasses.replace(cfg.model, **fields)
-        model_cfg.validate()
-    except (TypeError, ValueError) as e:
-        raise WeightLoadError(f"the source's settings do not make a valid model config: {e}") from None
-    cfg = dataclasses.replace(cfg, model=model_cfg)
+    cfg = dataclasses.replace(cfg, model=resolve_model_config(cfg, fields))
     if getattr(cfg.tokenizer, "order", None) is not None:  # the released models learned meto's face order
         cfg = dataclasses.replace(cfg, tokenizer=dataclasses.replace(cfg.tokenizer, order="meto"))
         report.setting("tokenizer.order", "meto", "the released EdgeRunner was trained on meto's traversal")
     init = build(cfg).state_dict()
     state = map_tensors(view, init, report, tokenizer.sep_id, dec_cfg)
-    for key in init:
-        if key not in state:
-            report.new(key, _why_new(key))
-            state[key] = init[key]
-    report.check(view.source_keys(), {k: tuple(v.shape) for k, v in init.items()}, allowed_new(form))
-    return cfg, state, report
-
-
-def _why_new(key: str) -> str:
-    if key.startswith("point_encoder.image_proj."):
-        return "the image-feature projection the paper adds to the base encoder (extra_feat_proj)"
-    if key.startswith("context."):
-        return "the context aggregator the paper adds to the base"
-    return "no source tensor maps to it"
+    return cfg, complete(view, init, state, report), report
