@@ -31,7 +31,7 @@ from pixarmesh.tokenizers.grammar import GrammarBuilder, TokenGrammar
 
 __all__ = ["LAYOUT_TOKENS", "layout_tokens", "official_grammar", "parse_official", "official_cleanup"]
 
-LAYOUT_TOKENS = 25  # EdgeRunner: 24 pose coordinates + one more token, kept as generated (layout_tokens)
+LAYOUT_TOKENS = 25  # EdgeRunner: 24 pose coordinates + one more token, kept as generated (= layout_tokens(tok))
 
 
 def layout_tokens(tok) -> int:
@@ -39,20 +39,26 @@ def layout_tokens(tok) -> int:
     return tok.pose_length + 1
 
 
-def _bpt_grammar(tok, rows: int) -> TokenGrammar:
-    """The released BPT's decoding: any id anywhere, `<eos>` ends the mesh."""
-    b = GrammarBuilder(rows)
+def _layout_and_done(b: GrammarBuilder, tok, rows: int, after: int) -> tuple[int, int]:
+    """(start, done): `<bos>`, then the layout's tokens with any of the `rows` ids, then state `after`;
+    `done` accepts and takes only `<pad>`."""
     start = b.state("bos")
     layout = [b.state(f"layout_{i}") for i in range(layout_tokens(tok))]
-    mesh = b.state("mesh")
+    b.allow(start, [tok.bos_id], layout[0])
+    for i, state in enumerate(layout):
+        b.allow(state, np.arange(rows), layout[i + 1] if i + 1 < len(layout) else after)
     done = b.state("done")
     b.accept(done)
     b.allow(done, [tok.pad_id], done)
-    b.allow(start, [tok.bos_id], layout[0])
-    everything = np.arange(rows)
-    for i, state in enumerate(layout):
-        b.allow(state, everything, layout[i + 1] if i + 1 < len(layout) else mesh)
-    b.allow(mesh, np.setdiff1d(everything, [tok.eos_id]), mesh)
+    return start, done
+
+
+def _bpt_grammar(tok, rows: int) -> TokenGrammar:
+    """The released BPT's decoding: any id anywhere, `<eos>` ends the mesh."""
+    b = GrammarBuilder(rows)
+    mesh = b.state("mesh")
+    start, done = _layout_and_done(b, tok, rows, mesh)
+    b.allow(mesh, np.setdiff1d(np.arange(rows), [tok.eos_id]), mesh)
     b.allow(mesh, [tok.eos_id], done)
     g = b.build(start)
     g.mesh_start = mesh
@@ -64,18 +70,10 @@ def official_grammar(tok, rows: int) -> TokenGrammar:
     if tok.name == "bpt":
         return _bpt_grammar(tok, rows)
     b = GrammarBuilder(rows)
-    start = b.state("bos")
-    layout = [b.state(f"layout_{i}") for i in range(LAYOUT_TOKENS)]
     mesh_first = b.state("mesh_first")
     slots = [b.state(f"coords_left_{k}") for k in range(1, 10)]  # slots[k - 1]: k coordinates still to come
     op = b.state("mesh_op")
-    done = b.state("done")
-    b.accept(done)
-    b.allow(done, [tok.pad_id], done)
-    b.allow(start, [tok.bos_id], layout[0])
-    everything = np.arange(rows)
-    for i in range(LAYOUT_TOKENS):
-        b.allow(layout[i], everything, layout[i + 1] if i + 1 < LAYOUT_TOKENS else mesh_first)
+    start, done = _layout_and_done(b, tok, rows, mesh_first)
     coords = np.arange(tok.coord_offset, rows)
     for k in range(1, 10):
         b.allow(slots[k - 1], coords, slots[k - 2] if k > 1 else op)
