@@ -258,3 +258,26 @@ def test_forced_prefix_continues_like_free_greedy_and_is_checked():
     prefix[1, 0] = tok.eos_id  # not a <bos>: the grammar rejects it
     with pytest.raises(ValueError, match=r"not allowed by the grammar in rows \[1\]"):
         generate_tokens(model.decoder, cond, tok.bos_id, g, s, prefix=prefix)
+
+
+def test_cached_equals_uncached_under_the_released_bpt_switches():
+    """qk-norm x 10, cross-attention memory K/V, no attention bias, head_dim 16: the cache (memory K/V
+    cached once, normalised keys, rows dropped as they finish at different steps) changes nothing."""
+    tok = TOKENIZERS["bpt"]()
+    torch.manual_seed(0)
+    cfg = tiny_config(conditioning="cross_attention", attn_qk_norm_scale=10.0, cross_mem_kv=4, attn_bias=False,
+                      head_dim=16, lm_head_bias=True, cond_head_proj=True)
+    model = build_model(cfg, tok).to(torch.float64).eval()
+    with torch.no_grad():
+        for p in model.decoder.parameters():
+            p.mul_(3.0)
+        model.decoder.lm_head.bias[tok.eos_id] = 2.0  # rows end after different numbers of faces
+    cond = model.encode(synthetic_batch(tok, objects_per_image=(3, 3), dtype=torch.float64))
+    g = tok.grammar()
+    cached = generate_tokens(model.decoder, cond, tok.bos_id, g, SamplingConfig(max_new_tokens=120, sync_every=3))
+    uncached = generate_tokens(model.decoder, cond, tok.bos_id, g, SamplingConfig(max_new_tokens=120, use_cache=False))
+    lengths = {len(r["tokens"]) for r in cached if r["finished"]}
+    for a, b in zip(cached, uncached, strict=True):
+        np.testing.assert_array_equal(a["tokens"], b["tokens"])
+        assert a["finished"] == b["finished"]
+    assert len(lengths) >= 3  # rows leave the batch at different steps: keep(rows) is exercised
