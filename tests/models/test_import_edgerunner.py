@@ -152,6 +152,17 @@ def test_unrepresentable_config_names_the_field(tmp_path):
         assert not (tmp_path / "run").exists()  # nothing half-written
 
 
+def test_the_other_variants_checkpoint_names_the_right_command(tmp_path):
+    from bpt_official_format import official_checkpoint as bpt_checkpoint
+
+    bpt_checkpoint(tmp_path / "bpt")
+    with pytest.raises(WeightLoadError, match="not an EdgeRunner decoder.*use import-weights bpt"):
+        import_weights("edgerunner", tmp_path / "bpt", tmp_path / "r1", config=TINY)
+    official_checkpoint(tmp_path / "er")
+    with pytest.raises(WeightLoadError, match="not a BPT decoder.*use import-weights edgerunner"):
+        import_weights("bpt", tmp_path / "er", tmp_path / "r2", config=TINY)
+
+
 def test_missing_hub_id_says_how_to_download_it(tmp_path, monkeypatch):
     monkeypatch.setenv("HF_HUB_CACHE", str(tmp_path / "empty_cache"))
     monkeypatch.setenv("HF_HUB_OFFLINE", "1")

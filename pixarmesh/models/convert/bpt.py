@@ -77,7 +77,9 @@ OFFICIAL_SETTINGS = {"conditioning": "cross_attention", "norm_position": "pre", 
 def detect_form(decoder_names: list[str], has_encoder: bool) -> str:
     names = set(decoder_names)
     if "sos_token" not in names or "token_embed.weight" not in names:
-        raise WeightLoadError("the source is not a BPT decoder: it has no sos_token / token_embed.weight")
+        hint = "; it holds an OPT decoder: use import-weights edgerunner" if any(
+            n.startswith(("model.decoder.", "mesh_decoder.")) for n in names) else ""
+        raise WeightLoadError(f"the source is not a BPT decoder: it has no sos_token / token_embed.weight{hint}")
     return source_form(names, has_encoder, "conditioner.", MICHE, "PixARMesh-BPT", "conditioner.",
                        " (miche-encoder-bpt)")
 

@@ -58,7 +58,12 @@ OFFICIAL_SETTINGS = {"image_pad": "center", "grid_padding": "zeros", "uv_frame":
 
 
 def detect_form(decoder_names: list[str], has_encoder: bool) -> str:
-    return source_form(set(decoder_names), has_encoder, "mesh_decoder.", ENC, "PixARMesh-EdgeRunner", "point_encoder.", "")
+    names = set(decoder_names)
+    if not names & {"model.decoder.embed_tokens.weight", "mesh_decoder.model.embd.weight"}:
+        hint = "; it holds BPT's sos_token: use import-weights bpt" if "sos_token" in names else ""
+        raise WeightLoadError("the source is not an EdgeRunner decoder: it has no model.decoder.embed_tokens.weight "
+                              f"(nor upstream mesh_decoder.model.embd.weight){hint}")
+    return source_form(names, has_encoder, "mesh_decoder.", ENC, "PixARMesh-EdgeRunner", "point_encoder.", "")
 
 
 def canonical_name(role: str, name: str, form: str) -> str:
