@@ -176,8 +176,8 @@ class SelfAttention(nn.Module):
     def forward(self, x: torch.Tensor, cache: KVCache | None = None, layer: int = 0) -> torch.Tensor:
         b, t, _ = x.shape  # (B, T, C)
         q, k, v = (_heads(z, self.n_head) for z in self.qkv(x).split(self.inner, dim=2))  # (B, H, T, hd)
-        if self.qk_scale is not None:
-            k = F.normalize(k, dim=-1)  # cached normalised: every later step reuses them as they are
+        if self.qk_scale is not None:  # cached normalised: every later step reuses them as they are
+            k = F.normalize(k, dim=-1).to(v.dtype)  # CUDA autocast's norm is fp32: keep the cache in v's dtype
         p = self.dropout if self.training else 0.0
         if cache is None:
             y = attend(q, k, v, self.qk_scale, causal=True, dropout=p)
@@ -219,7 +219,7 @@ class CrossAttention(nn.Module):
             k = torch.cat([self.mem_k.to(k.dtype).expand(b, -1, -1, -1), k], dim=2)
             v = torch.cat([self.mem_v.to(v.dtype).expand(b, -1, -1, -1), v], dim=2)
         if self.qk_scale is not None:
-            k = F.normalize(k, dim=-1)
+            k = F.normalize(k, dim=-1).to(v.dtype)
         return k, v
 
     def forward(self, x: torch.Tensor, cond: torch.Tensor | None, cache: KVCache | None = None,

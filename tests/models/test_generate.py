@@ -281,3 +281,22 @@ def test_cached_equals_uncached_under_the_released_bpt_switches():
         np.testing.assert_array_equal(a["tokens"], b["tokens"])
         assert a["finished"] == b["finished"]
     assert len(lengths) >= 3  # rows leave the batch at different steps: keep(rows) is exercised
+
+
+def test_qk_norm_cache_stays_in_the_attention_dtype(monkeypatch):
+    """CUDA autocast computes the l2 norm in fp32, so F.normalize of bf16 keys returns fp32 there; the
+    cache must still hold bf16 keys beside bf16 values (half the memory; SDPA casts them to bf16 anyway).
+    Simulated on the CPU by a normalize that returns fp32 as CUDA autocast's does."""
+    import pixarmesh.models.decoder as dec_mod
+    from pixarmesh.models.decoder import Decoder
+    from pixarmesh.schema import ModelConfig
+
+    normalize = torch.nn.functional.normalize
+    monkeypatch.setattr(dec_mod.F, "normalize", lambda x, dim=-1: normalize(x.float(), dim=dim))
+    cfg = ModelConfig(n_layer=1, n_embd=32, n_head=2, max_seq_len=16, latent_dim=8, num_latents=3,
+                      conditioning="cross_attention", attn_qk_norm_scale=10.0, cross_mem_kv=2, attn_bias=False)
+    d = Decoder(cfg, 20).eval()
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
+        _, cache = d.prefill(torch.tensor([[1, 2, 3]]), torch.randn(1, 3, 8), capacity_tokens=8)
+    assert cache.k[0].dtype == cache.v[0].dtype == torch.bfloat16
+    assert cache.cross[0][0].dtype == cache.cross[0][1].dtype == torch.bfloat16
