@@ -96,6 +96,7 @@ class KVCache:
 
     @property
     def batch(self) -> int:
+        """Rows held (after the first write)."""
         return self.k[0].shape[0]
 
     @property
@@ -174,6 +175,7 @@ class SelfAttention(nn.Module):
         self.dropout = dropout
 
     def forward(self, x: torch.Tensor, cache: KVCache | None = None, layer: int = 0) -> torch.Tensor:
+        """`x` (B, T, C) -> (B, T, C); with `cache`, its keys/values of `layer` are extended and attended."""
         b, t, _ = x.shape  # (B, T, C)
         q, k, v = (_heads(z, self.n_head) for z in self.qkv(x).split(self.inner, dim=2))  # (B, H, T, hd)
         if self.qk_scale is not None:  # cached normalised: every later step reuses them as they are
@@ -224,6 +226,7 @@ class CrossAttention(nn.Module):
 
     def forward(self, x: torch.Tensor, cond: torch.Tensor | None, cache: KVCache | None = None,
                 layer: int = 0) -> torch.Tensor:
+        """`x` (B, T, C) over `cond` (B, L, C) -> (B, T, C); the condition's K/V are cached once per layer."""
         b, t, _ = x.shape
         if cache is not None and cache.cross[layer] is not None:
             k, v = cache.cross[layer]
@@ -278,6 +281,7 @@ class Block(nn.Module):
         self.drop = nn.Dropout(cfg.dropout)
 
     def forward(self, x, cond=None, cache=None, layer=0):
+        """`x` (B, T, C) [, `cond` (B, L, C) for cross-attention] -> (B, T, C)."""
         if self.post:
             x = self.ln_1(x + self.drop(self.attn(x, cache, layer)))
             if self.cross is not None:

@@ -75,6 +75,7 @@ OFFICIAL_SETTINGS = {"conditioning": "cross_attention", "norm_position": "pre", 
 
 
 def detect_form(decoder_names: list[str], has_encoder: bool) -> str:
+    """``pixarmesh``, ``base`` or ``upstream`` (module doc) from the decoder source's tensor names."""
     names = set(decoder_names)
     if "sos_token" not in names or "token_embed.weight" not in names:
         hint = "; it holds an OPT decoder: use import-weights edgerunner" if any(

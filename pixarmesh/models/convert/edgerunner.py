@@ -58,6 +58,7 @@ OFFICIAL_SETTINGS = {"image_pad": "center", "grid_padding": "zeros", "uv_frame":
 
 
 def detect_form(decoder_names: list[str], has_encoder: bool) -> str:
+    """``pixarmesh``, ``base`` or ``upstream`` (module doc) from the decoder source's tensor names."""
     names = set(decoder_names)
     if not names & {"model.decoder.embed_tokens.weight", "mesh_decoder.model.embd.weight"}:
         hint = "; it holds BPT's sos_token: use import-weights bpt" if "sos_token" in names else ""
