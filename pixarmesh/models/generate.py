@@ -53,7 +53,7 @@ class SamplingConfig:
     # masked and discarded: greedy output is the same for any value; sampled output (temperature > 0)
     # depends on it as it does on the batch's rows, since finished rows still draw until the check
     sync_every: int = 32
-    # top-k / top-p on the raw logits, then the temperature (the released BPT's order, official-weights.md
+    # top-k (exactly k) / top-p on the raw logits, then the temperature (the released BPT's, official-weights.md
     # §3.3 B11); False: temperature first (HF generate's order, the released EdgeRunner's). Set by
     # generate_objects for BPT under model.decode_constraint: official
     filter_first: bool = False
@@ -63,11 +63,19 @@ class SamplingConfig:
     greedy_tokens: int = 0
 
 
-def filter_logits(logits: torch.Tensor, top_k: int = 0, top_p: float = 1.0) -> torch.Tensor:
-    """Set logits (B, V) outside the top-k and outside the top-p nucleus to -inf."""
+def filter_logits(logits: torch.Tensor, top_k: int = 0, top_p: float = 1.0, exact_k: bool = False) -> torch.Tensor:
+    """Set logits (B, V) outside the top-k and outside the top-p nucleus to -inf.
+
+    Top-k keeps every logit tied with the k-th (HF's TopKLogitsWarper), or with `exact_k` exactly k,
+    ties broken by `torch.topk` (x-transformers' ``top_k``, the released BPT's; ties are common in
+    bf16 logits).
+    """
     if top_k > 0 and top_k < logits.shape[-1]:
-        kth = torch.topk(logits, top_k, dim=-1).values[:, -1:]  # (B, 1)
-        logits = logits.masked_fill(logits < kth, float("-inf"))
+        values, index = torch.topk(logits, top_k, dim=-1)  # (B, k)
+        if exact_k:
+            logits = torch.full_like(logits, float("-inf")).scatter(-1, index, values)
+        else:
+            logits = logits.masked_fill(logits < values[:, -1:], float("-inf"))
     if top_p < 1.0:
         sorted_logits, order = torch.sort(logits, dim=-1, descending=True)
         probs = sorted_logits.softmax(-1)
@@ -78,15 +86,19 @@ def filter_logits(logits: torch.Tensor, top_k: int = 0, top_p: float = 1.0) -> t
     return logits
 
 
+def sampling_probs(logits: torch.Tensor, s: SamplingConfig) -> torch.Tensor:
+    """The distribution (B, V) a sampled step draws from: `logits` (B, V) filtered and tempered in `s`'s order."""
+    if s.filter_first:
+        logits = filter_logits(logits.float(), s.top_k, s.top_p, exact_k=True) / s.temperature
+    else:
+        logits = filter_logits(logits.float() / s.temperature, s.top_k, s.top_p)
+    return logits.softmax(-1)
+
+
 def _choose(logits: torch.Tensor, s: SamplingConfig, gen: torch.Generator | None) -> torch.Tensor:
     if s.temperature <= 0:
         return logits.argmax(-1)
-    if s.filter_first:
-        logits = filter_logits(logits.float(), s.top_k, s.top_p) / s.temperature
-    else:
-        logits = filter_logits(logits.float() / s.temperature, s.top_k, s.top_p)
-    probs = logits.softmax(-1)
-    return torch.multinomial(probs, 1, generator=gen)[:, 0]
+    return torch.multinomial(sampling_probs(logits, s), 1, generator=gen)[:, 0]
 
 
 @torch.no_grad()

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from pixarmesh.geometry.boxes import box_corners
-from pixarmesh.models.generate import SamplingConfig, _choose, filter_logits
+from pixarmesh.models.generate import SamplingConfig, _choose, filter_logits, sampling_probs
 from pixarmesh.models.official_decoding import layout_tokens, official_grammar, parse_official
 from pixarmesh.tokenizers import build_tokenizer
 
@@ -67,3 +67,18 @@ def test_filters_on_raw_logits_equal_x_transformers():
     s = SamplingConfig(temperature=0.5, top_k=50, top_p=0.95, filter_first=True)
     draws = _choose(logits, s, torch.Generator().manual_seed(3))
     assert torch.equal(draws, torch.multinomial(want, 1, generator=torch.Generator().manual_seed(3))[:, 0])
+
+
+def test_top_k_keeps_exactly_k_on_tied_bf16_logits_as_x_transformers():
+    """bf16 logits tie often; x-transformers' top_k keeps exactly k of them (the released BPT samples
+    under bf16 autocast), HF's keeps every tie of the k-th."""
+    xt = pytest.importorskip("x_transformers.autoregressive_wrapper")
+    g = torch.Generator().manual_seed(1)
+    logits = (torch.randn(4, ROWS, generator=g) * 3).bfloat16().float()
+    want = torch.softmax(xt.top_p(xt.top_k(logits, k=50), thres=0.95) / 0.5, dim=-1)
+    got = torch.softmax(filter_logits(logits, 50, 0.95, exact_k=True) / 0.5, dim=-1)
+    assert torch.equal(got > 0, want > 0) and (got - want).abs().max().item() < 1e-6
+    assert (torch.isfinite(filter_logits(logits, 50)).sum(-1) > 50).any()  # ties at the 50th exist here
+    only_k = torch.softmax(xt.top_k(logits, k=50) / 0.5, dim=-1)  # top-p off: the ties would show
+    got = sampling_probs(logits, SamplingConfig(temperature=0.5, top_k=50, filter_first=True))
+    assert torch.equal(got > 0, only_k > 0) and (got - only_k).abs().max().item() < 1e-6
