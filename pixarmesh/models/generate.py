@@ -12,8 +12,9 @@ allowed in a row's state are set to -inf, then ``state = next_state[state, token
 finished sequence parses. Logit rows past the grammar's ids (a padded vocabulary) are dropped first,
 so padding ids are never generated. With `model.decode_constraint: official` the DFA is the released
 EdgeRunner's constraint instead (`official_decoding.official_grammar`), the sequence is read as the
-release reads it and each object records which of the two it was generated under (`decoding`). Sampling: greedy (``temperature=0``), temperature, top-k, top-p, drawn from
-a seeded `torch.Generator`.
+release reads it, the layout is greedy even when sampling (as the release decodes it) and each
+object records which of the two it was generated under (`decoding`). Sampling: greedy
+(``temperature=0``), temperature, top-k, top-p, drawn from a seeded `torch.Generator`.
 
 `generate_tokens` works on a decoder condition; `generate_objects` runs the full model on a batch
 and returns, per object, the tokens and the decoded pose corners and canonical mesh (with a failure
@@ -29,7 +30,12 @@ import numpy as np
 import torch
 
 from pixarmesh.models.decoder import Decoder
-from pixarmesh.models.official_decoding import official_cleanup, official_grammar, parse_official
+from pixarmesh.models.official_decoding import (
+    layout_tokens,
+    official_cleanup,
+    official_grammar,
+    parse_official,
+)
 from pixarmesh.tokenizers.sequence import parse_object_sequence
 
 __all__ = ["SamplingConfig", "generate_tokens", "generate_objects", "GeneratedObject", "filter_logits"]
@@ -47,16 +53,29 @@ class SamplingConfig:
     # masked and discarded: greedy output is the same for any value; sampled output (temperature > 0)
     # depends on it as it does on the batch's rows, since finished rows still draw until the check
     sync_every: int = 32
-    # top-k / top-p on the raw logits, then the temperature (the released BPT's order, official-weights.md
-    # §3.3 B11); False: temperature first. Set by generate_objects under model.decode_constraint: official
+    # top-k (exactly k) / top-p on the raw logits, then the temperature (the released BPT's, official-weights.md
+    # §3.3 B11); False: temperature first (HF generate's order, the released EdgeRunner's). Set by
+    # generate_objects for BPT under model.decode_constraint: official
     filter_first: bool = False
+    # the first `greedy_tokens` tokens after <bos> are chosen greedily whatever the temperature (the
+    # released inference decodes the layout with do_sample=False and samples only the mesh). Set by
+    # generate_objects under model.decode_constraint: official to the layout length
+    greedy_tokens: int = 0
 
 
-def filter_logits(logits: torch.Tensor, top_k: int = 0, top_p: float = 1.0) -> torch.Tensor:
-    """Set logits (B, V) outside the top-k and outside the top-p nucleus to -inf."""
+def filter_logits(logits: torch.Tensor, top_k: int = 0, top_p: float = 1.0, exact_k: bool = False) -> torch.Tensor:
+    """Set logits (B, V) outside the top-k and outside the top-p nucleus to -inf.
+
+    Top-k keeps every logit tied with the k-th (HF's TopKLogitsWarper), or with `exact_k` exactly k,
+    ties broken by `torch.topk` (x-transformers' ``top_k``, the released BPT's; ties are common in
+    bf16 logits).
+    """
     if top_k > 0 and top_k < logits.shape[-1]:
-        kth = torch.topk(logits, top_k, dim=-1).values[:, -1:]  # (B, 1)
-        logits = logits.masked_fill(logits < kth, float("-inf"))
+        values, index = torch.topk(logits, top_k, dim=-1)  # (B, k)
+        if exact_k:
+            logits = torch.full_like(logits, float("-inf")).scatter(-1, index, values)
+        else:
+            logits = logits.masked_fill(logits < values[:, -1:], float("-inf"))
     if top_p < 1.0:
         sorted_logits, order = torch.sort(logits, dim=-1, descending=True)
         probs = sorted_logits.softmax(-1)
@@ -67,15 +86,19 @@ def filter_logits(logits: torch.Tensor, top_k: int = 0, top_p: float = 1.0) -> t
     return logits
 
 
+def sampling_probs(logits: torch.Tensor, s: SamplingConfig) -> torch.Tensor:
+    """The distribution (B, V) a sampled step draws from: `logits` (B, V) filtered and tempered in `s`'s order."""
+    if s.filter_first:
+        logits = filter_logits(logits.float(), s.top_k, s.top_p, exact_k=True) / s.temperature
+    else:
+        logits = filter_logits(logits.float() / s.temperature, s.top_k, s.top_p)
+    return logits.softmax(-1)
+
+
 def _choose(logits: torch.Tensor, s: SamplingConfig, gen: torch.Generator | None) -> torch.Tensor:
     if s.temperature <= 0:
         return logits.argmax(-1)
-    if s.filter_first:
-        logits = filter_logits(logits.float(), s.top_k, s.top_p) / s.temperature
-    else:
-        logits = filter_logits(logits.float() / s.temperature, s.top_k, s.top_p)
-    probs = logits.softmax(-1)
-    return torch.multinomial(probs, 1, generator=gen)[:, 0]
+    return torch.multinomial(sampling_probs(logits, s), 1, generator=gen)[:, 0]
 
 
 @torch.no_grad()
@@ -114,6 +137,7 @@ def generate_tokens(decoder: Decoder, cond: torch.Tensor, bos_id: int, grammar=N
             accepting[stop_state] = True
         state = torch.full((b,), grammar.start, dtype=torch.long, device=device)
     stop = torch.tensor(list(stop_ids), dtype=torch.long, device=device)
+    greedy = dataclasses.replace(s, temperature=0.0)
 
     cap = s.max_new_tokens
     if prefix is None:
@@ -157,7 +181,7 @@ def generate_tokens(decoder: Decoder, cond: torch.Tensor, bos_id: int, grammar=N
             # rows done since the last check ride along until it (their tokens land past their end and are
             # never read); finite logits keep their draw valid in the dead state
             logits = logits.masked_fill(~alive[:, None], 0.0)
-        tok = _choose(logits, s, gen)  # (B_live,)
+        tok = _choose(logits, greedy if step <= s.greedy_tokens else s, gen)  # (B_live,)
         out[rows, step] = tok
         end = torch.where(alive, step + 1, end)
         if grammar is not None:
@@ -224,7 +248,9 @@ def generate_objects(model, batch: dict, tokenizer, sampling: SamplingConfig | N
         cond = model.encode(batch)
         if decoding == "official":
             g = official_grammar(tokenizer, model.decoder.wte.num_embeddings)
-            s = dataclasses.replace(s, filter_first=True)
+            # BPT's x-transformers filters the raw logits before the temperature; EdgeRunner's HF
+            # generate applies the temperature first (TemperatureLogitsWarper before top-k / top-p)
+            s = dataclasses.replace(s, filter_first=tokenizer.name == "bpt", greedy_tokens=layout_tokens(tokenizer))
         else:
             g = tokenizer.grammar()
         rows = generate_tokens(model.decoder, cond, tokenizer.bos_id, g, s,

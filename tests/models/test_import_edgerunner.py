@@ -144,11 +144,23 @@ def test_sharded_and_bin_sources_read_the_same(tmp_path, official):
 def test_unrepresentable_config_names_the_field(tmp_path):
     official_checkpoint(tmp_path / "src")
     cfg = json.loads((tmp_path / "src" / "config.json").read_text())
-    for key, value in (("activation_function", "silu"), ("word_embed_proj_dim", 16)):
+    contradicting = (("vocab_size", cfg["vocab_size"] - 1), ("max_position_embeddings", cfg["max_position_embeddings"] + 1))
+    for key, value in (("activation_function", "silu"), ("word_embed_proj_dim", 16), *contradicting):
         (tmp_path / "src" / "config.json").write_text(json.dumps({**cfg, key: value}))
-        with pytest.raises(WeightLoadError, match=key):
+        with pytest.raises(WeightLoadError, match=f"config.json: {key}="):
             import_weights("edgerunner", tmp_path / "src", tmp_path / "run", config=TINY)
         assert not (tmp_path / "run").exists()  # nothing half-written
+
+
+def test_the_other_variants_checkpoint_names_the_right_command(tmp_path):
+    from bpt_official_format import official_checkpoint as bpt_checkpoint
+
+    bpt_checkpoint(tmp_path / "bpt")
+    with pytest.raises(WeightLoadError, match="not an EdgeRunner decoder.*use import-weights bpt"):
+        import_weights("edgerunner", tmp_path / "bpt", tmp_path / "r1", config=TINY)
+    official_checkpoint(tmp_path / "er")
+    with pytest.raises(WeightLoadError, match="not a BPT decoder.*use import-weights edgerunner"):
+        import_weights("bpt", tmp_path / "er", tmp_path / "r2", config=TINY)
 
 
 def test_missing_hub_id_says_how_to_download_it(tmp_path, monkeypatch):
