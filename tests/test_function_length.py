@@ -23,7 +23,6 @@ WHOLE = "# whole:"
 # file:function (Class.method for methods) -> its length today, which it may not exceed
 KNOWN_LONG: dict[str, int] = {
     "pixarmesh/cli.py:build_parser": 138,  # one subparser block per subcommand
-    "pixarmesh/models/generate.py:generate_tokens": 116,  # per-row state in 8 parallel tensors
     "pixarmesh/tokenizers/_bpt_patches.py:fan_patches": 89,
     "pixarmesh/tokenizers/_edgerunner_traversal.py:traverse": 85,
 }

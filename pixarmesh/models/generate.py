@@ -102,121 +102,171 @@ def _choose(logits: torch.Tensor, s: SamplingConfig, gen: torch.Generator | None
 
 
 @torch.no_grad()
-def generate_tokens(decoder: Decoder, cond: torch.Tensor, bos_id: int, grammar=None,
-                    sampling: SamplingConfig | None = None, stop_state: int | None = None,
-                    num_faces: torch.Tensor | None = None, stop_ids: tuple[int, ...] = (),
-                    prefix: torch.Tensor | None = None) -> list[dict]:
-    """Generate one sequence per row of `cond` (B, L, D).
+class _Constraint:
+    """A grammar's tables on the device, and the DFA state of each row still in the batch."""
 
-    `grammar`: a `TokenGrammar` constraining every step (None = unconstrained, for benchmarks).
-    A row finishes when its grammar state accepts, when it reaches `stop_state` (stage 1: pass
-    ``grammar.mesh_start``), or (unconstrained) when it emits one of `stop_ids`. Returns, per row,
-    ``{"tokens": (T,) int64 numpy with the leading <bos>, "finished": bool}``.
-
-    `prefix` (B, P) int64, starting with <bos>: tokens forced before sampling starts (teacher forcing,
-    e.g. `<bos> pose <sep>` for a given layout); they count toward the `max_new_tokens` cap.
-    """
-    s = sampling or SamplingConfig()
-    if s.sync_every < 1:
-        raise ValueError(f"sync_every must be >= 1, got {s.sync_every}")
-    if not 1 <= s.max_new_tokens <= decoder.cfg.max_seq_len:
-        raise ValueError(f"max_new_tokens must be in [1, max_seq_len={decoder.cfg.max_seq_len}], "
-                         f"got {s.max_new_tokens}")
-    device = cond.device
-    b = cond.shape[0]
-    gen = None
-    if s.temperature > 0:
-        gen = torch.Generator(device=device)
-        gen.manual_seed(s.seed)
-    if grammar is not None:
-        allowed, next_state = grammar.torch_tables(device)  # (S, V) bool, (S, V) int64
-        accepting = torch.as_tensor(grammar.accepting, device=device)
-        stuck = ~allowed.any(-1)  # (S,) states with no way on (only the dead state in a sound grammar)
+    def __init__(self, grammar, stop_state: int | None, prefix: torch.Tensor):
+        b, device = prefix.shape[0], prefix.device
+        self.allowed, self.next_state = grammar.torch_tables(device)  # (S, V) bool, (S, V) int64
+        self.accepting = torch.as_tensor(grammar.accepting, device=device).clone()  # (S,) bool
         if stop_state is not None:
-            accepting = accepting.clone()
-            accepting[stop_state] = True
-        state = torch.full((b,), grammar.start, dtype=torch.long, device=device)
-    stop = torch.tensor(list(stop_ids), dtype=torch.long, device=device)
-    greedy = dataclasses.replace(s, temperature=0.0)
+            self.accepting[stop_state] = True
+        self.stuck = ~self.allowed.any(-1)  # (S,) states with no way on (only the dead state in a sound grammar)
+        self.state = torch.full((b,), grammar.start, dtype=torch.long, device=device)  # (B_live,)
+        self.force(prefix)
 
-    cap = s.max_new_tokens
-    if prefix is None:
-        prefix = torch.full((b, 1), bos_id, dtype=torch.long, device=device)
-    prefix = prefix.to(device=device, dtype=torch.long)  # (B, P)
-    p = prefix.shape[1]
-    if prefix.shape[0] != b or p < 1 or p > cap + 1:
-        raise ValueError(f"prefix must be (B={b}, 1..{cap + 1}) tokens, got {tuple(prefix.shape)}")
-    out = torch.full((b, cap + 1), -1, dtype=torch.long, device=device)  # per original row
-    out[:, :p] = prefix
-    length = torch.full((b,), p, dtype=torch.long, device=device)
-    finished = torch.zeros(b, dtype=torch.bool, device=device)
-    rows = torch.arange(b, device=device)  # original index of each row still in the batch
-    # (B_live,) per row of the batch: not done yet (found on the host every sync_every steps), its
-    # length and whether it finished; written to `length` / `finished` at each check and at the end
-    alive = torch.ones(b, dtype=torch.bool, device=device)
-    end = length.clone()
-    fin = finished.clone()
-    if grammar is not None:
-        bad = torch.zeros(p, b, dtype=torch.bool, device=device)  # (P, B) forced tokens the grammar rejects
-        for j in range(p):
-            bad[j] = ~allowed[state, prefix[:, j]]
-            state = next_state[state, prefix[:, j]]
+    def force(self, prefix: torch.Tensor) -> None:
+        """Advance over the forced tokens `prefix` (B, P); ValueError naming the first one rejected."""
+        bad = torch.zeros(prefix.shape[1], prefix.shape[0], dtype=torch.bool, device=prefix.device)  # (P, B)
+        for j in range(prefix.shape[1]):
+            bad[j] = ~self.allowed[self.state, prefix[:, j]]
+            self.state = self.next_state[self.state, prefix[:, j]]
         if bool(bad.any()):  # one host sync for the whole prefix
             j = int(bad.any(1).nonzero()[0, 0])
             raise ValueError(f"forced prefix token {j} is not allowed by the grammar in rows "
                              f"{bad[j].nonzero()[:, 0].tolist()}")
 
-    seq = prefix  # (B_live, t) only used without the cache
-    faces = num_faces
+    def mask(self, logits: torch.Tensor, alive: torch.Tensor) -> torch.Tensor:
+        """(B_live, V) logits with every token the rows' states forbid at -inf."""
+        logits = logits[:, : self.allowed.shape[1]]  # rows past the grammar's ids (vocabulary padding) never win
+        logits = logits.masked_fill(~self.allowed[self.state], float("-inf"))
+        # rows done since the last check ride along until it (their tokens land past their end and are
+        # never read); finite logits keep their draw valid in the dead state
+        return logits.masked_fill(~alive[:, None], 0.0)
+
+    def advance(self, tok: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Step every row by `tok`; (done, accepted) per row: a stuck row is done but not accepted."""
+        self.state = self.next_state[self.state, tok]
+        ok = self.accepting[self.state]
+        return ok | self.stuck[self.state], ok
+
+
+@dataclass
+class _LiveRows:
+    """Per row still in the batch: its original index, whether it is still generating (found on the host
+    every sync_every steps), its length and whether it finished, and its condition."""
+
+    rows: torch.Tensor  # (B_live,) int64 original row index
+    alive: torch.Tensor  # (B_live,) bool
+    end: torch.Tensor  # (B_live,) int64 sequence length so far
+    fin: torch.Tensor  # (B_live,) bool finished (accepted)
+    cond: torch.Tensor  # (B_live, L, D)
+    faces: torch.Tensor | None  # (B_live,) face-count ids
+
+    def keep(self, idx: torch.Tensor) -> None:
+        self.rows, self.alive, self.end, self.fin = self.rows[idx], self.alive[idx], self.end[idx], self.fin[idx]
+        self.cond = self.cond[idx]
+        self.faces = self.faces[idx] if self.faces is not None else None
+
+
+def _check_request(decoder: Decoder, s: SamplingConfig, prefix: torch.Tensor, b: int) -> None:
+    if s.sync_every < 1:
+        raise ValueError(f"sync_every must be >= 1, got {s.sync_every}")
+    if not 1 <= s.max_new_tokens <= decoder.cfg.max_seq_len:
+        raise ValueError(f"max_new_tokens must be in [1, max_seq_len={decoder.cfg.max_seq_len}], "
+                         f"got {s.max_new_tokens}")
+    if prefix.shape[0] != b or prefix.shape[1] < 1 or prefix.shape[1] > s.max_new_tokens + 1:
+        raise ValueError(f"prefix must be (B={b}, 1..{s.max_new_tokens + 1}) tokens, got {tuple(prefix.shape)}")
+
+
+def _prefill(decoder: Decoder, s: SamplingConfig, prefix: torch.Tensor, cond: torch.Tensor,
+             num_faces: torch.Tensor | None):
+    """(last-position logits (B, V), KV cache or None without the cache) after the forced `prefix`."""
     if s.use_cache:
-        logits, cache = decoder.prefill(seq, cond, capacity_tokens=cap + 1, num_faces=faces)
-    else:
-        logits = decoder(seq, cond, num_faces=faces)[0][:, -1]
+        return decoder.prefill(prefix, cond, capacity_tokens=s.max_new_tokens + 1, num_faces=num_faces)
+    return decoder(prefix, cond, num_faces=num_faces)[0][:, -1], None
+
+
+def _next_logits(decoder: Decoder, tok: torch.Tensor, cache, seq: torch.Tensor, live: _LiveRows):
+    """(logits (B_live, V) after appending `tok`, the uncached sequence so far)."""
+    if cache is not None:
+        return decoder.step(tok, cache), seq
+    seq = torch.cat([seq, tok[:, None]], dim=1)
+    return decoder(seq, live.cond, num_faces=live.faces)[0][:, -1], seq
+
+
+def _stopped(tok: torch.Tensor, stop: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Unconstrained rows: (done, accepted), both true where `tok` is one of the `stop` ids."""
+    done = (tok[:, None] == stop).any(-1) if stop.numel() else torch.zeros_like(tok, dtype=torch.bool)
+    return done, done
+
+
+def generate_tokens(decoder: Decoder, cond: torch.Tensor, bos_id: int, grammar=None,
+                    sampling: SamplingConfig | None = None, stop_state: int | None = None,
+                    num_faces: torch.Tensor | None = None, stop_ids: tuple[int, ...] = (),
+                    prefix: torch.Tensor | None = None) -> list[dict]:
+    """Generate one sequence per row of the condition.
+
+    Args:
+        decoder: the token decoder.
+        cond: (B, L, D) aggregated latents, one row per object.
+        bos_id: the `<bos>` id the rows start with when no `prefix` is given.
+        grammar: a `TokenGrammar` constraining every step (None = unconstrained, for benchmarks).
+        sampling: greedy by default (`SamplingConfig`).
+        stop_state: a grammar state that also ends a row (stage 1: ``grammar.mesh_start``).
+        num_faces: (B,) face-count ids (prefix conditioning); None: unknown.
+        stop_ids: unconstrained only: ids that end a row.
+        prefix: (B, P) int64 starting with `<bos>`: tokens forced before sampling starts (teacher
+            forcing, e.g. `<bos> pose <sep>` for a given layout); they count toward the cap.
+
+    Returns:
+        Per row ``{"tokens": (T,) int64 numpy with the leading <bos>, "finished": bool}``: a row finishes
+        when its grammar state accepts, reaches `stop_state`, or (unconstrained) emits a `stop_ids` id.
+    """
+    s = sampling or SamplingConfig()
+    device, b, cap = cond.device, cond.shape[0], s.max_new_tokens
+    if prefix is None:
+        prefix = torch.full((b, 1), bos_id, dtype=torch.long, device=device)
+    prefix = prefix.to(device=device, dtype=torch.long)  # (B, P)
+    _check_request(decoder, s, prefix, b)
+    gen = None
+    if s.temperature > 0:
+        gen = torch.Generator(device=device)
+        gen.manual_seed(s.seed)
+    con = _Constraint(grammar, stop_state, prefix) if grammar is not None else None
+    stop = torch.tensor(list(stop_ids), dtype=torch.long, device=device)
+    greedy = dataclasses.replace(s, temperature=0.0)
+
+    p = prefix.shape[1]
+    out = torch.full((b, cap + 1), -1, dtype=torch.long, device=device)  # per original row
+    out[:, :p] = prefix
+    length = torch.full((b,), p, dtype=torch.long, device=device)
+    finished = torch.zeros(b, dtype=torch.bool, device=device)
+    live = _LiveRows(torch.arange(b, device=device), torch.ones(b, dtype=torch.bool, device=device),
+                     length.clone(), finished.clone(), cond, num_faces)
+    seq = prefix  # (B_live, t) only used without the cache
+    logits, cache = _prefill(decoder, s, prefix, cond, num_faces)
 
     for step in range(p, cap + 1):
         logits = logits.float()
-        if grammar is not None:
-            logits = logits[:, : allowed.shape[1]]  # rows past the grammar's ids (vocabulary padding) never win
-            logits = logits.masked_fill(~allowed[state], float("-inf"))
-            # rows done since the last check ride along until it (their tokens land past their end and are
-            # never read); finite logits keep their draw valid in the dead state
-            logits = logits.masked_fill(~alive[:, None], 0.0)
+        if con is not None:
+            logits = con.mask(logits, live.alive)
         tok = _choose(logits, greedy if step <= s.greedy_tokens else s, gen)  # (B_live,)
-        out[rows, step] = tok
-        end = torch.where(alive, step + 1, end)
-        if grammar is not None:
-            state = next_state[state, tok]
-            done = accepting[state] | stuck[state]  # a stuck row ends unfinished
-        else:
-            done = (tok[:, None] == stop).any(-1) if stop.numel() else torch.zeros_like(tok, dtype=torch.bool)
-        ok = done if grammar is None else accepting[state]
+        out[live.rows, step] = tok
+        live.end = torch.where(live.alive, step + 1, live.end)
+        done, ok = con.advance(tok) if con is not None else _stopped(tok, stop)
         if step == cap:
-            fin |= alive & ok
+            live.fin |= live.alive & ok
             break
-        fin |= alive & done & ok
-        alive = alive & ~done
+        live.fin |= live.alive & done & ok
+        live.alive = live.alive & ~done
         if (step - p + 1) % s.sync_every == 0:  # the only host sync of the loop
-            length[rows], finished[rows] = end, fin
-            keep = alive.nonzero()[:, 0]
+            length[live.rows], finished[live.rows] = live.end, live.fin
+            keep = live.alive.nonzero()[:, 0]
             if keep.numel() == 0:
                 break
-            if keep.numel() < alive.numel():
-                rows, tok, alive, end, fin = rows[keep], tok[keep], alive[keep], end[keep], fin[keep]
-                cond = cond[keep]
-                faces = faces[keep] if faces is not None else None
-                if grammar is not None:
-                    state = state[keep]
-                if s.use_cache:
+            if keep.numel() < live.alive.numel():  # drop the finished rows from the batch and the cache
+                tok = tok[keep]
+                live.keep(keep)
+                if con is not None:
+                    con.state = con.state[keep]
+                if cache is not None:
                     cache.keep(keep)
                 else:
                     seq = seq[keep]
-        if s.use_cache:
-            logits = decoder.step(tok, cache)
-        else:
-            seq = torch.cat([seq, tok[:, None]], dim=1)
-            logits = decoder(seq, cond, num_faces=faces)[0][:, -1]
+        logits, seq = _next_logits(decoder, tok, cache, seq, live)
 
-    length[rows], finished[rows] = end, fin
+    length[live.rows], finished[live.rows] = live.end, live.fin
     out, length, finished = out.cpu().numpy(), length.cpu().numpy(), finished.cpu().numpy()
     return [{"tokens": out[i, : length[i]].copy(), "finished": bool(finished[i])} for i in range(b)]
 
