@@ -73,6 +73,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--eval-data", default=None, help="released evaluation-data folder: GT meshes, scene points and boxes from it")
     p.add_argument("--pred-layout", choices=("ours", "official"), default="ours",
                    help="official: --pred folders hold {uid}_{obj}.ply / {uid}.glb (see pixarmesh.eval.official)")
+    p.add_argument("--levels", choices=("object", "scene", "both"), default="both",
+                   help="levels scored (official layout: object files and scene files come in different folders)")
     p.add_argument("overrides", nargs="*", help="eval.key=value overrides, e.g. eval.restarts=8")
     p.set_defaults(func=_run_eval)
     _add_reproduce_parser(sub)
@@ -272,10 +274,11 @@ def _run_train(args: argparse.Namespace) -> int:
 
 def _run_eval(args: argparse.Namespace) -> int:
     cfg = _config(args)  # without --config: the paper's protocol defaults plus the overrides
-    from pixarmesh.eval.report import run_eval
+    from pixarmesh.eval.report import LEVELS, run_eval
 
     metrics = run_eval(args.pred, args.data, args.out, cfg.eval, baseline_dirs=args.baseline,
-                       split=args.split, device=args.device, eval_data=args.eval_data, pred_layout=args.pred_layout)
+                       split=args.split, device=args.device, eval_data=args.eval_data, pred_layout=args.pred_layout,
+                       levels=LEVELS[args.levels])
     print(metrics["table"])
     print(f"wrote {args.out}/metrics.json, table.md, table.tex")
     return 0

@@ -329,7 +329,8 @@ def evaluate_predictions(predictions: str | Path | PredictionSet | OfficialSet, 
                 "gt_unreadable_images": len(gt_unreadable), "pred_unreadable_images": len(preds.unreadable),
                 "object_images": len(obj_uids),
                 "scene_images": len(scene_uids), "gt_source": source.name, "gt_missing": dict(gt_missing),
-                "box_iou": "aligned" if aligned else "metric", "pred_layout": getattr(preds, "layout", "ours")}
+                "box_iou": "aligned" if aligned else "metric", "pred_layout": getattr(preds, "layout", "ours"),
+                "levels": [lv for lv in ("object", "scene") if lv in levels]}
     return _result(preds, object_rows, scene_rows, cfg, failures, small_masks, gt_total, gt_covered, gt_unreadable,
                    protocol, time.perf_counter() - t0)
 

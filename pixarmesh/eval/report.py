@@ -3,7 +3,8 @@
 `metrics.json` holds, at the top level, the metrics of the first prediction folder (`object`, `scene`,
 `layout`, `coverage`, `faces_per_scene`, `vertices_per_scene`, `seconds_per_scene`, `inputs`,
 `grow_boxes`, `protocol`: with `gt_source` (the packed dataset or the evaluation-data folder),
-`gt_missing`, `box_iou` and `pred_layout`), under `baseline` those of the baseline folder with the same inputs (if any), and under
+`gt_missing`, `box_iou`, `pred_layout` and `levels`, the levels scored), `official_rule` (the
+official scripts' averages, failed predictions left out), under `baseline` those of the baseline folder with the same inputs (if any), and under
 `runs` every folder's metrics; per-object and per-scene rows go to `details.json`.
 """
 
@@ -12,19 +13,40 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from pixarmesh.errors import UserError
 from pixarmesh.eval.evaluate import evaluate_predictions
 from pixarmesh.eval.official import read_official
 from pixarmesh.eval.tables import latex_main_table, markdown_tables
 from pixarmesh.io import atomic_write_text
 from pixarmesh.schema import EvalConfig
 
-__all__ = ["run_eval", "summary_of"]
+__all__ = ["run_eval", "summary_of", "LevelError", "LEVELS"]
+
+LEVELS = {"object": ("object",), "scene": ("scene",), "both": ("object", "scene")}  # --levels
 
 _DETAIL_KEYS = ("per_object", "per_scene")
 
 
 def summary_of(run: dict) -> dict:
     return {k: v for k, v in run.items() if k not in _DETAIL_KEYS}
+
+
+class LevelError(UserError):
+    """A level was asked for that an official-layout folder holds no file of."""
+
+
+def _check_official_levels(preds, levels: tuple[str, ...]) -> None:
+    """LevelError when a folder has no file of a level it is to be scored at: the official code writes
+    object files and scene files into different folders, and each would score the other level as all failed."""
+    has = {"object": any(img.objects for img in preds.images.values()),
+           "scene": any(img.scene is not None or img.scene_error for img in preds.images.values())}
+    if not any(has.values()):
+        raise LevelError(f"{preds.root}: no {{uid}}_{{obj}}.ply or {{uid}}.glb file, so nothing to score in the official layout")
+    for level, other in (("object", "scene"), ("scene", "object")):
+        if level in levels and not has[level]:
+            kind = "{uid}_{obj}.ply object" if level == "object" else "{uid}.glb scene"
+            raise LevelError(f"{preds.root}: no {kind} file, so its {level} level would score as all failed; "
+                             f"pass --levels {other} to score only the {other} level")
 
 
 def run_eval(pred_dirs: list[str | Path], data_root: str | Path, out: str | Path, cfg: EvalConfig,
@@ -35,6 +57,7 @@ def run_eval(pred_dirs: list[str | Path], data_root: str | Path, out: str | Path
 
     `eval_data`: score against the released evaluation data instead of the packed dataset's GT;
     `pred_layout` "official": the `--pred` folders are in the official output layout (`eval.official`).
+    `levels`: the levels scored ("object", "scene"); the protocol records them.
     """
     if not pred_dirs:
         raise ValueError("need at least one prediction folder")
@@ -42,6 +65,9 @@ def run_eval(pred_dirs: list[str | Path], data_root: str | Path, out: str | Path
         raise ValueError(f"pred_layout must be 'ours' or 'official', got {pred_layout!r}")
     out = Path(out)
     preds = [read_official(d) if pred_layout == "official" else d for d in pred_dirs]
+    for p in preds:
+        if pred_layout == "official":
+            _check_official_levels(p, levels)
     runs = [evaluate_predictions(d, data_root, cfg, split=split, device=device, progress=progress, eval_data=eval_data,
                                  levels=levels) for d in [*preds, *baseline_dirs]]
     main = summary_of(runs[0])

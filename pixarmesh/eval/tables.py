@@ -42,11 +42,13 @@ def protocol_line(protocol: dict) -> str:
     n_pred = p.get("pred_unreadable_images") or 0
     if n_pred:
         unreadable += f"; {n_pred} prediction file(s) unreadable, their objects scored as failed (see metrics.json)"
+    levels = p.get("levels") or ["object", "scene"]
+    scored = f"levels scored: {' and '.join(levels)}; " if len(levels) < 2 else ""
     small = (f"objects with masks under {p['min_mask_area']} px not scored" if p.get("min_mask_area")
              else "every visible object scored")
     return (f"Protocol: {p['points_per_mesh']} points per mesh, alignment {p['restarts']} restarts x "
             f"{p['object_steps']}/{p['scene_steps']} steps (object/scene) on {p['fit_points']} points, F-score at "
-            f"{p['f_threshold']} (squared distance); {p['object_images']} object / {p['scene_images']} scene images "
+            f"{p['f_threshold']} (squared distance); {scored}{p['object_images']} object / {p['scene_images']} scene images "
             f"({subsets}{unreadable}); {small}; {skip}; {_gt_text(p)}.")
 
 

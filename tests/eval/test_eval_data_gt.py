@@ -152,3 +152,35 @@ def test_cli_scores_the_official_layout_against_the_eval_data(toy_world, eval_da
     assert m["object"]["f_score"] > 70 and m["method"] == "official (official layout)"
     table = (tmp_path / "ev" / "table.md").read_text()
     assert "| official (official layout) |" in table and f"GT: the evaluation data {eval_data}" in table
+
+
+def test_a_folder_of_one_level_is_scored_at_that_level_only(toy_world, eval_data, tmp_path, capsys):
+    # the official code writes object files and scene files into different folders: each folder alone
+    # must not score the other level as all failed
+    write_predictions(toy_world, tmp_path / "ours")
+    write_official_layout(tmp_path / "ours", toy_world, tmp_path / "objects")
+    scenes = tmp_path / "scenes"
+    scenes.mkdir()
+    for glb in (tmp_path / "objects").glob("*.glb"):
+        glb.rename(scenes / glb.name)
+    args = ["--pred-layout", "official", "--eval-data", str(eval_data), "--data", str(toy_world),
+            "eval.points_per_mesh=600", "eval.fit_points=300", "eval.restarts=4", "eval.object_steps=20",
+            "eval.scene_steps=20", "eval.min_mask_area=0"]
+
+    def run(pred, out, *levels):
+        return main(["eval", "--pred", str(pred), "--out", str(tmp_path / out), *levels, *args])
+
+    assert run(tmp_path / "objects", "e0") == 2  # both levels asked of a folder of object files
+    err = capsys.readouterr().err
+    assert "no {uid}.glb scene file" in err and "pass --levels object" in err and not (tmp_path / "e0").exists()
+    assert run(tmp_path / "objects", "eo", "--levels", "object") == 0
+    obj = json.loads((tmp_path / "eo" / "metrics.json").read_text())
+    assert obj["protocol"]["levels"] == ["object"] and obj["scene"]["count"] == 0 and obj["scene"]["failed"] == 0
+    assert obj["object"]["count"] > 0 and obj["object"]["failed"] == 0
+    assert "levels scored: object;" in (tmp_path / "eo" / "table.md").read_text()
+    assert run(scenes, "es", "--levels", "scene") == 0
+    sc = json.loads((tmp_path / "es" / "metrics.json").read_text())
+    assert sc["protocol"]["levels"] == ["scene"] and sc["object"]["count"] == 0 and sc["scene"]["failed"] == 0
+    assert sc["scene"]["count"] == 1 and sc["scene"]["f_score_loose"] == 100.0
+    assert run(scenes, "e1") == 2
+    assert "no {uid}_{obj}.ply object file" in capsys.readouterr().err
