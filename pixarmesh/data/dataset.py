@@ -26,6 +26,7 @@ With `targets=False` (inference) there is one sample per predicted mask (data.ma
 matching: `inst_id` -1, plus `pred_index` and `score`) or per visible GT object (one with pixels of a
 furniture class, the rule evaluation uses; the others are counted as "not visible", their positions
 per row in `not_visible`); no processed meshes are needed, `tokens` is just `<bos>` and `corners` are NaN.
+`uids` restricts the inference index to those images (only their inputs are read).
 """
 
 from __future__ import annotations
@@ -129,7 +130,7 @@ class ObjectDataset:
 
     def __init__(self, cfg, split: str, train: bool | None = None, stage: int | None = None,
                  seed: int | None = None, tokenizer=None, reader: PackedReader | None = None, cache_images: int = 4,
-                 targets: bool = True):
+                 targets: bool = True, uids: list[str] | set[str] | None = None):
         self.cfg = cfg
         self.targets = targets
         self.data = cfg.data
@@ -154,7 +155,7 @@ class ObjectDataset:
         self.skipped: Counter = Counter()
         self.not_visible: dict[int, list[int]] = {}  # row -> positions of its GT objects no pixel shows (inference, GT masks)
         self.items: list[tuple[int, int]] = []  # (row, object position in the row | predicted mask index)
-        self._build_index() if targets else self._build_inference_index()
+        self._build_index() if targets else self._build_inference_index(None if uids is None else set(uids))
 
     # --- index ------------------------------------------------------------------------------------
     def _mesh(self, model_id: str) -> ProcessedMesh | None:
@@ -220,16 +221,24 @@ class ObjectDataset:
                 lengths.append(n)
         self._lengths = np.asarray(lengths, np.int64)
 
-    def _build_inference_index(self) -> None:
-        """Without targets: one sample per predicted mask (data.masks = "pred") or per GT object, no meshes needed."""
+    def _build_inference_index(self, uids: set[str] | None) -> None:
+        """Without targets: one sample per predicted mask (data.masks = "pred") or per GT object, no meshes needed.
+
+        `uids`: only these images are read and indexed (the run's subset; None: every image of the split).
+        An image whose inputs cannot be read is counted by reason: "<file kind> missing" for a file an
+        evaluation-data folder lacks (e.g. "aligned depth missing"), else "bad image".
+        """
         table = self.reader.object_table(self.split)
-        for row in range(len(table["uid"])):
+        for row, uid in enumerate(table["uid"]):
+            if uids is not None and uid not in uids:
+                continue
             try:
                 rec = self.reader.record(self.split, row)
                 depth = self.depth_of(rec)
                 masks = self.inference_masks(rec)
-            except DataError:
-                self.skipped["bad image"] += 1
+            except DataError as e:
+                what = getattr(e, "what", None)  # eval_data.MissingFileError names the kind of file
+                self.skipped[f"{what} missing" if what else "bad image"] += 1
                 continue
             if self.data.masks == "gt" and len(masks) < len(rec.objects):
                 self.not_visible[row] = [k for k in range(len(rec.objects)) if k not in masks]

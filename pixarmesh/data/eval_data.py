@@ -71,12 +71,16 @@ OFFICIAL_FROM_GRAVITY = np.diag([*np.diag(FLIP), 1.0])
 
 
 class MissingFileError(DataError):
-    """A file the evaluation-data folder should hold is not there."""
+    """A file the evaluation-data folder should hold is not there; `what` names the kind (e.g. "aligned depth")."""
+
+    def __init__(self, path: Path, what: str):
+        super().__init__(f"{path}: {what} not found")
+        self.what = what
 
 
 def _require(path: Path, what: str) -> Path:
     if not path.is_file():
-        raise MissingFileError(f"{path}: {what} not found")
+        raise MissingFileError(path, what)
     return path
 
 

@@ -35,7 +35,7 @@ from __future__ import annotations
 import dataclasses
 import time
 import warnings
-from collections import Counter
+from collections import Counter, OrderedDict
 from pathlib import Path
 
 import numpy as np
@@ -60,6 +60,7 @@ from pixarmesh.schema import EvalConfig
 __all__ = ["evaluate_predictions", "GTObject"]
 
 Mesh = tuple[np.ndarray, np.ndarray]
+MESH_CACHE_BYTES = 256 * 2**20  # undecimated GT meshes kept between the objects that share a model
 
 
 @dataclasses.dataclass
@@ -126,7 +127,8 @@ class _EvalDataGT:
     def __init__(self, reader: PackedReader, eval_data: EvalData):
         self.reader, self.data = reader, eval_data
         self.name = str(eval_data.root)
-        self._meshes: dict[str, Mesh] = {}
+        self._meshes: OrderedDict[str, Mesh] = OrderedDict()  # least recently used first
+        self._cached_bytes = 0
 
     def subset(self, split: str, name: str) -> tuple[list[str], str | None]:
         path = self.data.subset_path(OBJECT_SUBSET if name == "obj" else SCENE_SUBSET)
@@ -141,9 +143,21 @@ class _EvalDataGT:
         return wanted, f"{path.name} (eval data)"
 
     def object_mesh(self, g: GTObject) -> Mesh:
-        if g.model_id not in self._meshes:
-            self._meshes[g.model_id] = self.data.gt_mesh(g.model_id)
-        return self._meshes[g.model_id]
+        """The undecimated mesh of `g.model_id`, from a cache of the most recently used ones (at most
+        `MESH_CACHE_BYTES`; a mesh larger than that is read each time it is asked for)."""
+        mesh = self._meshes.get(g.model_id)
+        if mesh is not None:
+            self._meshes.move_to_end(g.model_id)
+            return mesh
+        mesh = self.data.gt_mesh(g.model_id)
+        size = mesh[0].nbytes + mesh[1].nbytes
+        if size <= MESH_CACHE_BYTES:
+            self._meshes[g.model_id] = mesh
+            self._cached_bytes += size
+            while self._cached_bytes > MESH_CACHE_BYTES:
+                _, (v, f) = self._meshes.popitem(last=False)
+                self._cached_bytes -= v.nbytes + f.nbytes
+        return mesh
 
     def scene(self, uid: str, gt: list[GTObject]) -> np.ndarray:
         return self.data.scene_points(uid)

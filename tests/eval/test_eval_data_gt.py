@@ -184,3 +184,53 @@ def test_a_folder_of_one_level_is_scored_at_that_level_only(toy_world, eval_data
     assert sc["scene"]["count"] == 1 and sc["scene"]["f_score_loose"] == 100.0
     assert run(scenes, "e1") == 2
     assert "no {uid}_{obj}.ply object file" in capsys.readouterr().err
+
+
+def test_the_undecimated_mesh_cache_is_bounded_and_least_recently_used(monkeypatch):
+    import pixarmesh.eval.evaluate as ev
+
+    reads = []
+
+    class Data:
+        root = "released"
+
+        def gt_mesh(self, model_id):
+            reads.append(model_id)
+            return np.zeros((100, 3)), np.zeros((10, 3), np.int64)  # 2,400 + 240 bytes
+
+    monkeypatch.setattr(ev, "MESH_CACHE_BYTES", 3 * 2640)
+    gt = ev._EvalDataGT(None, Data())
+
+    def get(m):
+        return gt.object_mesh(ev.GTObject(0, 0, None, None, None, 0, 0, m))
+
+    for m in "abcab":
+        get(m)
+    assert reads == list("abc")  # a and b came from the cache
+    get("d")  # over three meshes: c, the least recently used, is dropped
+    assert list(gt._meshes) == ["a", "b", "d"] and gt._cached_bytes == 3 * 2640
+    get("c")
+    get("b")
+    assert reads == list("abcdc")
+
+
+def test_the_inference_index_reads_only_the_run_subset_and_names_what_is_missing(toy_world, eval_data, tmp_path):
+    import shutil
+
+    from pixarmesh.data.dataset import ObjectDataset
+    from pixarmesh.data.eval_data import EvalDataReader
+    from pixarmesh.infer.loading import inference_config
+
+    broken = tmp_path / "broken"
+    shutil.copytree(eval_data, broken)
+    uid = PackedReader(toy_world).object_table("test")["uid"][0]
+    (broken / "depth_pro_aligned_npy" / f"{uid}.npy").unlink()
+    cfg = inference_config(None, toy_world, "pred", "pred")
+    reader = EvalDataReader(toy_world, broken)
+    outside = ObjectDataset(cfg, "test", train=False, targets=False, reader=reader, uids=[])
+    assert outside.items == [] and dict(outside.skipped) == {}  # the image is not in the run: never read
+    inside = ObjectDataset(cfg, "test", train=False, targets=False, reader=reader, uids=[uid])
+    assert inside.items == [] and dict(inside.skipped) == {"aligned depth missing": 1}
+    whole = ObjectDataset(cfg, "test", train=False, targets=False, reader=EvalDataReader(toy_world, eval_data),
+                          uids=[uid])
+    assert whole.items and not whole.skipped.get("bad image")
