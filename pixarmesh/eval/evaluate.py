@@ -13,7 +13,9 @@ with Hungarian matching of every predicted box (an ok object's placed mesh box, 
 parsed pose whose mesh failed) against the GT boxes; faces and vertices per scene; seconds per scene.
 
 `EvalConfig.skip_failed` reproduces the reference's rule of dropping failed objects from the
-averages; the result then says so (`protocol.skip_failed`).
+averages; the result then says so (`protocol.skip_failed`). Whatever the setting, `official_rule`
+holds the averages under the reference's rule too (failed objects and failed scenes left out, box
+IoU over the scenes kept), from the same rows.
 
 GT source. By default the GT is the packed dataset's (its object meshes, the scene composed of them,
 its boxes). With `eval_data` (the released evaluation-data folder, `pixarmesh.data.eval_data`) the
@@ -353,6 +355,8 @@ def _result(preds, object_rows, scene_rows, cfg, failures, small_masks, gt_total
             protocol, seconds) -> dict:
     scored_objects = [r for r in object_rows if not (cfg.skip_failed and r["failed"])]
     scored_scenes = [r for r in scene_rows if not (cfg.skip_failed and r["failed"])]
+    kept_objects = [r for r in object_rows if not r["failed"]]
+    kept_scenes = [r for r in scene_rows if not r["failed"]]
     return {
         "method": preds.method,
         "inputs": preds.inputs,
@@ -365,6 +369,12 @@ def _result(preds, object_rows, scene_rows, cfg, failures, small_masks, gt_total
                   "f_score": _mean(scored_scenes, "f_score"), "f_score_loose": _mean(scored_scenes, "f_score_loose"),
                   "count": len(scored_scenes), "failed": sum(r["failed"] for r in scene_rows)},
         "layout": {"box_iou": _mean(scene_rows, "box_iou")},
+        "official_rule": {  # the official scripts' averages: failed objects and scenes left out, whatever skip_failed
+            "object": {"cd": _mean(kept_objects, "cd"), "f_score": _mean(kept_objects, "f_score"),
+                       "count": len(kept_objects)},
+            "scene": {"cd": _mean(kept_scenes, "cd"), "cd_s": _mean(kept_scenes, "cd_s"),
+                      "f_score": _mean(kept_scenes, "f_score"), "count": len(kept_scenes)},
+            "layout": {"box_iou": _mean(kept_scenes, "box_iou")}},
         "coverage": gt_covered / gt_total if gt_total else None,
         "objects_expected": gt_total,
         "objects_predicted": gt_covered,

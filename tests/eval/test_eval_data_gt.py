@@ -186,6 +186,19 @@ def test_a_folder_of_one_level_is_scored_at_that_level_only(toy_world, eval_data
     assert "no {uid}_{obj}.ply object file" in capsys.readouterr().err
 
 
+def test_official_rule_drops_the_failed_objects_from_the_same_rows(toy_world, eval_data, tmp_path):
+    write_predictions(toy_world, tmp_path / "pred", stretch=1.4, fail_first=True)
+    res = evaluate_predictions(tmp_path / "pred", toy_world, SMALL, eval_data=eval_data)
+    kept = [r for r in res["per_object"] if not r["failed"]]
+    assert res["object"]["failed"] == 1 and len(kept) == res["object"]["count"] - 1
+    assert res["official_rule"]["object"]["count"] == len(kept)
+    assert res["official_rule"]["object"]["f_score"] == pytest.approx(np.mean([r["f_score"] for r in kept]))
+    assert res["official_rule"]["object"]["f_score"] > res["object"]["f_score"]  # the failure's 0 left out
+    dropped = evaluate_predictions(tmp_path / "pred", toy_world, EvalConfig(**{**SMALL.__dict__, "skip_failed": True}),
+                                   eval_data=eval_data)
+    assert dropped["object"]["f_score"] == pytest.approx(res["official_rule"]["object"]["f_score"])
+
+
 def test_the_undecimated_mesh_cache_is_bounded_and_least_recently_used(monkeypatch):
     import pixarmesh.eval.evaluate as ev
 
