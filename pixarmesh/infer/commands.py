@@ -12,11 +12,17 @@ __all__ = ["infer", "baseline"]
 def infer(checkpoint: str, data: str, out: str, split: str = "test", subset: str | None = None, depth: str = "gt",
           masks: str = "gt", layout: str = "pred", temperature: float = 0.0, top_k: int = 0, top_p: float = 1.0,
           seed: int = 0, max_new_tokens: int | None = None, device: str | None = None,
-          gt_face_counts: bool = False, grow_boxes: float | None = None, eval_data: str | None = None) -> dict:
+          gt_face_counts: bool = False, grow_boxes: float | None = None, eval_data: str | None = None,
+          shard: tuple[int, int] | None = None, threads: int | None = None) -> dict:
     """Model inference over a split; returns the summary (also in `out/summary.json`).
 
     `eval_data`: predicted depth and masks from this evaluation-data folder (aligned Depth Pro, Grounded-SAM).
+    `shard` (i, n): this process's share of the images (`run_inference`); `threads`: torch CPU threads.
     """
+    if threads is not None:
+        import torch
+
+        torch.set_num_threads(threads)
     from pixarmesh.infer.loading import load_inference_model
     from pixarmesh.infer.scene import ModelPredictor
     from pixarmesh.models.generate import SamplingConfig
@@ -31,7 +37,7 @@ def infer(checkpoint: str, data: str, out: str, split: str = "test", subset: str
     predictor = ModelPredictor(model, tok, sampling, device_of, str(checkpoint), layout, gt_face_counts, grow_boxes,
                                weights_sha256(checkpoint), precision=cfg.train.precision)
     ids = read_subset(subset, data) if subset else None
-    return run_inference(predictor, cfg, split, out, ids, layout=layout, eval_data=eval_data)
+    return run_inference(predictor, cfg, split, out, ids, layout=layout, eval_data=eval_data, shard=shard)
 
 
 def baseline(data: str, out: str, split: str = "test", subset: str | None = None, depth: str = "gt",

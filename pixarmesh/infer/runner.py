@@ -272,15 +272,22 @@ def check_resumable(out: str | Path, want: dict) -> dict[str, ImagePrediction]:
 
 
 def run_inference(predictor, cfg, split: str, out: str | Path, subset: list[str] | None = None,
-                  layout: str = "pred", eval_data: str | Path | None = None) -> dict:
+                  layout: str = "pred", eval_data: str | Path | None = None,
+                  shard: tuple[int, int] | None = None) -> dict:
     """Run `predictor` over the images of `split` (optionally only `subset` uids); returns and writes the summary.
 
     `eval_data`: the predicted depth and masks come from this evaluation-data folder (`EvalDataReader`).
+    `shard` (i, n): only the i-th of every n selected images is predicted (one of n processes writing
+    into the same `out`); the summary covers those images and is returned, not written (a run
+    without `shard` afterwards finds every image done and writes the whole run's summary). The
+    samples of an image are the same in every shard: the index is built over the whole selection.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    if shard is not None and not (shard[1] >= 1 and 0 <= shard[0] < shard[1]):
+        raise ValueError(f"shard must be (i, n) with 0 <= i < n, got {shard}")
     reader = EvalDataReader(cfg.data.root, eval_data) if eval_data is not None else None
-    ds = ObjectDataset(cfg, split, train=False, targets=False, reader=reader)
+    ds = ObjectDataset(cfg, split, train=False, targets=False, reader=reader, uids=subset)
     by_row: dict[int, list[tuple[int, int]]] = defaultdict(list)
     for i, (row, k) in enumerate(ds.items):
         by_row[row].append((i, k))
@@ -292,9 +299,13 @@ def run_inference(predictor, cfg, split: str, out: str | Path, subset: list[str]
     failures: Counter = Counter()
     preds = []
     not_visible = 0
+    position = -1  # of the image among the selected ones
     for row, uid in enumerate(uids):
         if wanted is not None and uid not in wanted:
             continue
+        position += 1
+        if shard is not None and position % shard[1] != shard[0]:
+            continue  # another shard's image
         counts["selected"] += 1
         folder = out / uid
         if uid in finished:
@@ -322,5 +333,6 @@ def run_inference(predictor, cfg, split: str, out: str | Path, subset: list[str]
                "decoding": {k: getattr(cfg.model, k) for k in ("decode_constraint", "uv_frame", "mesh_cleanup")}
                if getattr(predictor, "model", None) is not None else None,
                **summarize(preds, counts, failures, not_visible)}
-    atomic_write_text(out / SUMMARY_FILE, json.dumps(summary, indent=1))
+    if shard is None:
+        atomic_write_text(out / SUMMARY_FILE, json.dumps(summary, indent=1))
     return summary
