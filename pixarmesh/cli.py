@@ -34,6 +34,16 @@ class _Parser(argparse.ArgumentParser):
     def error(self, message: str):
         raise CommandLineError(f"{self.prog}: {message} (see {self.prog} --help)")
 
+    def parse_args(self, args=None, namespace=None):
+        """As argparse, but `key=value` words after the options of a command whose overrides follow another
+        positional (`reproduce table1 --out X eval.restarts=6`) are its overrides, in order."""
+        ns, extra = self.parse_known_args(args, namespace)
+        if extra and hasattr(ns, "overrides") and all("=" in e and not e.startswith("-") for e in extra):
+            ns.overrides = [*ns.overrides, *extra]
+        elif extra:
+            self.error(f"unrecognized arguments: {' '.join(extra)}")
+        return ns
+
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
@@ -180,12 +190,17 @@ def build_parser() -> argparse.ArgumentParser:
 def _add_reproduce_parser(sub) -> None:
     p = sub.add_parser("reproduce", help="table1: the paper's Table 1 (+ layout, faces, runtime) from a checkpoint and the evaluation data")
     p.add_argument("what", choices=("table1",), help="what to reproduce")
-    p.add_argument("--checkpoint", required=True, help="run dir, checkpoints/ folder, step folder or model.safetensors")
+    p.add_argument("--checkpoint", required=True, help="run dir of ours, or a released checkpoint (official-format "
+                   "folder or hub id in the local cache), imported into OUT/imported/ and reused")
+    p.add_argument("--variant", default=None, help="released model family of an imported checkpoint (default: from its "
+                   "config.json model_type)")
     p.add_argument("--data", required=True, help="dataset root (packed/, processed/)")
     p.add_argument("--eval-data", required=True, help="released evaluation-data folder (see README, Evaluation)")
     p.add_argument("--out", required=True, help="output folder: table1.md, table1.tex, metrics.json, infer_*/, eval_*/ (resumable)")
-    p.add_argument("--config", default=None, help="YAML config whose eval section sets the protocol (default: the paper's)")
-    p.add_argument("--device", default=None, help="torch device (default: cuda when available, else cpu)")
+    p.add_argument("--config", default=None, help="YAML config whose eval section sets the protocol, and the base "
+                   "config of an import (default: the paper's)")
+    p.add_argument("--device", "--devices", dest="devices", default=None, help="torch device(s), comma-separated: one "
+                   "inference process each (default: every visible GPU, else cpu)")
     p.add_argument("--max-new-tokens", type=int, default=None, help="token cap per object (default model.max_seq_len - 1)")
     p.add_argument("overrides", nargs="*", help="eval.key=value overrides, e.g. eval.restarts=6")
     p.set_defaults(func=_run_reproduce)
@@ -195,8 +210,11 @@ def _run_reproduce(args: argparse.Namespace) -> int:
     cfg = _config(args)
     from pixarmesh.reproduce import reproduce_table1
 
-    result = reproduce_table1(args.checkpoint, args.data, args.eval_data, args.out, cfg.eval, args.device,
-                              args.max_new_tokens)
+    devices = None if args.devices is None else [d.strip() for d in args.devices.split(",") if d.strip()]
+    for d in devices or [None]:
+        check_device(d)
+    result = reproduce_table1(args.checkpoint, args.data, args.eval_data, args.out, cfg.eval, devices or None,
+                              args.max_new_tokens, variant=args.variant, config=args.config, overrides=args.overrides)
     print(result["table"])
     print(f"wrote {args.out}/table1.md, table1.tex, metrics.json")
     return 0

@@ -37,6 +37,7 @@ ENC = "cond_encoder.encoder."
 UPSTREAM = (("mesh_decoder.model.embd.", "model.decoder.embed_tokens."), ("mesh_decoder.model.", "model.decoder."),
             ("mesh_decoder.lm_head.", "lm_head."), ("point_encoder.", ENC), ("proj_cond.", "projector.cond_proj."),
             ("norm_cond.", "projector.cond_norm."))
+MODEL_TYPES = ("shape-opt", "shape_opt", "opt")  # config.json model_type of the sources (ShapeOPTConfig: "shape-opt")
 FACE_BUCKETS = [1000, 2000, 4000, 8000]  # upstream quantize_num_faces: 0 unknown, 1: 1-1000, ..., 5: > 8000
 CONTEXT_HEADS = 8  # nn.MultiheadAttention(64, 8) in the official code; heads are not in the tensor shapes
 # Behaviour of the released model that the tensors do not show (official-weights.md §3.1, §3.5, §3.7).
@@ -90,7 +91,7 @@ def _decoder_settings(cfg: dict | None, shape, report: ImportReport, where: str)
             report.setting(k, v, "upstream EdgeRunner code (no config.json)" if k != "n_layer" else "tensor names")
         report.notes.append("no config.json: post-LN, ReLU and 16 heads of 96 channels assumed from upstream EdgeRunner")
         return out
-    if cfg.get("model_type", "opt") not in ("opt", "shape-opt", "shape_opt"):  # ShapeOPTConfig says "shape-opt"
+    if cfg.get("model_type", "opt") not in MODEL_TYPES:
         raise WeightLoadError(f"{where}: model_type {cfg['model_type']!r} is not an OPT decoder")
     hidden = _need(cfg, "hidden_size", where)
     for key, want in (("word_embed_proj_dim", hidden), ("enable_bias", True), ("layer_norm_elementwise_affine", True),
