@@ -225,3 +225,26 @@ def test_two_processes_write_what_one_process_writes(processed_toy_world, tiny_r
     # every image was made by the two processes; the last pass only wrote the run's summary
     assert two["images"] == {**one["images"], "done": 0, "skipped": 3}
     assert two["objects"] == one["objects"] and two["faces_per_scene"] == one["faces_per_scene"]
+
+
+def test_a_failed_device_process_is_named_and_the_other_images_are_kept(processed_toy_world, tiny_run, tmp_path,
+                                                                        capsys):
+    from pixarmesh.cli import main
+    from pixarmesh.data.front3d import PackedReader
+    from pixarmesh.reproduce import InferenceWorkerError, infer_on_devices
+
+    # a device this machine lacks is refused before anything runs
+    assert main(["reproduce", "table1", "--checkpoint", str(tiny_run), "--data", str(processed_toy_world),
+                 "--eval-data", str(tmp_path), "--out", str(tmp_path / "never"), "--devices", "cpu,cuda:7"]) == 2
+    assert "--device cuda:7: this machine has" in capsys.readouterr().err and not (tmp_path / "never").exists()
+    import torch
+
+    if torch.cuda.is_available():
+        pytest.skip("needs a machine where a CUDA device fails to start")
+    out = tmp_path / "pred"
+    with pytest.raises(InferenceWorkerError, match=r"the process on cuda:0 \(exit code 1\) failed.*rerun the same"):
+        infer_on_devices(["cpu", "cuda:0"], checkpoint=str(tiny_run), data=str(processed_toy_world), out=str(out),
+                         split="train", depth="gt", masks="gt", layout="pred", max_new_tokens=5)
+    done = sorted(p.parent.name for p in out.glob("*/prediction.json"))
+    uids = list(PackedReader(processed_toy_world).object_table("train")["uid"])
+    assert done == sorted(uids[0::2]) and not (out / "summary.json").exists()  # the cpu shard's images, kept
