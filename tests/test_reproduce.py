@@ -180,6 +180,12 @@ def test_an_import_is_redone_only_for_another_source_and_the_variant_must_be_kno
     cfg_path.unlink()
     with pytest.raises(WeightLoadError, match="no config.json model_type in .*; pass --variant"):
         resolve_checkpoint("someone/er", tmp_path / "o2", config=tiny)
+    from pixarmesh.reproduce import _variant_of
+
+    for model_type, variant in (("shape-opt", "edgerunner"), ("opt", "edgerunner"), ("bpt", "bpt")):
+        cfg_path.write_text(json.dumps({"model_type": model_type}))
+        assert _variant_of("someone/er", cfg_path.parent, None) == variant
+    cfg_path.unlink()
     with pytest.raises(WeightLoadError, match="unknown variant 'meshgpt'; known: edgerunner"):
         resolve_checkpoint("someone/er", tmp_path / "o2", variant="meshgpt", config=tiny)
     with pytest.raises(WeightLoadError, match="huggingface-cli download someone/missing"):

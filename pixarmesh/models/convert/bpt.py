@@ -54,6 +54,7 @@ UNUSED = {ENC + "pre_kl.": "the VAE's KL projection (Michelangelo pre_kl): compu
           ENC + "transformer.": "the VAE decoder transformer: its decoded latents are ignored (MicheProjectorBPT)",
           ENC + "geo_decoder.": "Michelangelo's geometry decoder: not part of the condition",
           "conditioner.point_encoder.": "the upstream conditioner's CLIP-aligned module: not part of the condition"}
+MODEL_TYPES = ("bpt",)  # config.json model_type of the decoder sources
 CONTEXT_HEADS = 8  # ContextAggregator(ctx_dim=768, num_heads=8) in the official code; not in the shapes
 QK_NORM_SCALE = 10.0  # x-transformers 1.26.6 attn_qk_norm: fixed qk_norm_scale, no learned scale tensors
 # Behaviour of the released model that the tensors do not show (official-weights.md §3.3 - §3.5).
@@ -143,7 +144,7 @@ def _decoder_settings(cfg: dict | None, view, report: ImportReport, where: str, 
         report.notes.append("no config.json: sizes from the tensor shapes, pre-LN GEGLU x-transformers decoder "
                             "with qk-norm x 10 assumed from upstream BPT's code")
         return out
-    if cfg.get("model_type", "bpt") != "bpt":
+    if cfg.get("model_type", "bpt") not in MODEL_TYPES:
         raise WeightLoadError(f"{where}: model_type {cfg['model_type']!r} is not a BPT decoder")
     for key, want in (("hidden_size", width), ("num_hidden_layers", depth // 3), ("num_attention_heads", heads),
                       ("cross_attn_num_mem_kv", mem[1]), ("do_layer_norm_before", True), ("ff_glu", True),
