@@ -10,7 +10,7 @@ may not write, a missing device; an `OSError` about a path; a `ValueError` from 
 prints one line, `error: <message>`, and exits with code 2, from any subcommand. A `_run_<name>`
 function therefore catches nothing: it lets the layer's error through, or raises `UserError` itself.
 Anything else is a bug and keeps its traceback. A `--device` option is checked here before the
-subcommand runs. Path options are plain strings (`type=str`), never parsed as YAML. A command line
+subcommand runs (each of `reproduce`'s comma-separated `--devices` in `_run_reproduce`). Path options are plain strings (`type=str`), never parsed as YAML. A command line
 argparse rejects (an unknown option, a missing argument) takes the same path: one line naming the
 command and the problem, exit code 2.
 """
