@@ -27,7 +27,8 @@ or the one whose mapping module lists the source's `config.json` `model_type` (`
 Devices. Each inference run is split across `devices`, one process per device (default: every
 visible GPU, else the CPU alone): process i predicts the i-th of every n images into the same
 resumable folder, then one more pass on the first device finds every image done and writes the
-run's summary; the evaluations run once, on the first device. Images are predicted one at a time
+run's summary (a folder whose summary counts every image done starts no processes); the
+evaluations run once, on the first device. Images are predicted one at a time
 with the same samples in any process, so greedy decoding gives the same per-image outputs on one
 process or many.
 
@@ -161,14 +162,26 @@ def _infer_shard(kwargs: dict, device: str, shard: tuple[int, int], threads: int
     infer(**kwargs, device=device, shard=shard, threads=threads)
 
 
+def _finished(out: str | Path) -> bool:
+    """Whether the folder's summary counts every selected image done: a rerun then starts no processes
+    (its one pass re-reads the images, and predicts any it does not find, in this process)."""
+    from pixarmesh.infer.runner import SUMMARY_FILE
+
+    try:
+        images = json.loads((Path(out) / SUMMARY_FILE).read_text())["images"]
+        return images["failed"] == 0 and images["done"] + images["skipped"] == images["selected"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
+
+
 def infer_on_devices(devices: list[str], **kwargs) -> dict:
     """`pixarmesh.infer.commands.infer(**kwargs)` split across `devices`, one process each (module
-    docstring); returns the whole run's summary. One device: in this process."""
+    docstring); returns the whole run's summary. One device, or a finished folder: in this process."""
     import torch
 
     from pixarmesh.infer.commands import infer
 
-    if len(devices) > 1:
+    if len(devices) > 1 and not _finished(kwargs["out"]):
         ctx = multiprocessing.get_context("spawn")  # CUDA cannot be used in a forked process
         threads = max(1, torch.get_num_threads() // len(devices))  # the CPU cores shared among the processes
         procs = [ctx.Process(target=_infer_shard, args=(kwargs, d, (i, len(devices)), threads))

@@ -231,6 +231,10 @@ def test_two_processes_write_what_one_process_writes(processed_toy_world, tiny_r
     # every image was made by the two processes; the last pass only wrote the run's summary
     assert two["images"] == {**one["images"], "done": 0, "skipped": 3}
     assert two["objects"] == one["objects"] and two["faces_per_scene"] == one["faces_per_scene"]
+    # a finished folder starts no processes: a device that could not run is never used
+    again = infer_on_devices(["cpu", "cuda:0" if not torch.cuda.is_available() else "cpu"], **kw,
+                             out=str(tmp_path / "two"))
+    assert again["images"] == two["images"] and _outputs(tmp_path / "two") == b
 
 
 def test_a_failed_device_process_is_named_and_the_other_images_are_kept(processed_toy_world, tiny_run, tmp_path,
