@@ -13,7 +13,9 @@ with Hungarian matching of every predicted box (an ok object's placed mesh box, 
 parsed pose whose mesh failed) against the GT boxes; faces and vertices per scene; seconds per scene.
 
 `EvalConfig.skip_failed` reproduces the reference's rule of dropping failed objects from the
-averages; the result then says so (`protocol.skip_failed`).
+averages; the result then says so (`protocol.skip_failed`). Whatever the setting, `official_rule`
+holds the averages under the reference's rule too (failed objects and failed scenes left out, box
+IoU over the scenes kept), from the same rows.
 
 GT source. By default the GT is the packed dataset's (its object meshes, the scene composed of them,
 its boxes). With `eval_data` (the released evaluation-data folder, `pixarmesh.data.eval_data`) the
@@ -35,7 +37,7 @@ from __future__ import annotations
 import dataclasses
 import time
 import warnings
-from collections import Counter
+from collections import Counter, OrderedDict
 from pathlib import Path
 
 import numpy as np
@@ -60,6 +62,7 @@ from pixarmesh.schema import EvalConfig
 __all__ = ["evaluate_predictions", "GTObject"]
 
 Mesh = tuple[np.ndarray, np.ndarray]
+MESH_CACHE_BYTES = 256 * 2**20  # undecimated GT meshes kept between the objects that share a model
 
 
 @dataclasses.dataclass
@@ -126,7 +129,8 @@ class _EvalDataGT:
     def __init__(self, reader: PackedReader, eval_data: EvalData):
         self.reader, self.data = reader, eval_data
         self.name = str(eval_data.root)
-        self._meshes: dict[str, Mesh] = {}
+        self._meshes: OrderedDict[str, Mesh] = OrderedDict()  # least recently used first
+        self._cached_bytes = 0
 
     def subset(self, split: str, name: str) -> tuple[list[str], str | None]:
         path = self.data.subset_path(OBJECT_SUBSET if name == "obj" else SCENE_SUBSET)
@@ -141,9 +145,21 @@ class _EvalDataGT:
         return wanted, f"{path.name} (eval data)"
 
     def object_mesh(self, g: GTObject) -> Mesh:
-        if g.model_id not in self._meshes:
-            self._meshes[g.model_id] = self.data.gt_mesh(g.model_id)
-        return self._meshes[g.model_id]
+        """The undecimated mesh of `g.model_id`, from a cache of the most recently used ones (at most
+        `MESH_CACHE_BYTES`; a mesh larger than that is read each time it is asked for)."""
+        mesh = self._meshes.get(g.model_id)
+        if mesh is not None:
+            self._meshes.move_to_end(g.model_id)
+            return mesh
+        mesh = self.data.gt_mesh(g.model_id)
+        size = mesh[0].nbytes + mesh[1].nbytes
+        if size <= MESH_CACHE_BYTES:
+            self._meshes[g.model_id] = mesh
+            self._cached_bytes += size
+            while self._cached_bytes > MESH_CACHE_BYTES:
+                _, (v, f) = self._meshes.popitem(last=False)
+                self._cached_bytes -= v.nbytes + f.nbytes
+        return mesh
 
     def scene(self, uid: str, gt: list[GTObject]) -> np.ndarray:
         return self.data.scene_points(uid)
@@ -329,7 +345,8 @@ def evaluate_predictions(predictions: str | Path | PredictionSet | OfficialSet, 
                 "gt_unreadable_images": len(gt_unreadable), "pred_unreadable_images": len(preds.unreadable),
                 "object_images": len(obj_uids),
                 "scene_images": len(scene_uids), "gt_source": source.name, "gt_missing": dict(gt_missing),
-                "box_iou": "aligned" if aligned else "metric", "pred_layout": getattr(preds, "layout", "ours")}
+                "box_iou": "aligned" if aligned else "metric", "pred_layout": getattr(preds, "layout", "ours"),
+                "levels": [lv for lv in ("object", "scene") if lv in levels]}
     return _result(preds, object_rows, scene_rows, cfg, failures, small_masks, gt_total, gt_covered, gt_unreadable,
                    protocol, time.perf_counter() - t0)
 
@@ -338,6 +355,8 @@ def _result(preds, object_rows, scene_rows, cfg, failures, small_masks, gt_total
             protocol, seconds) -> dict:
     scored_objects = [r for r in object_rows if not (cfg.skip_failed and r["failed"])]
     scored_scenes = [r for r in scene_rows if not (cfg.skip_failed and r["failed"])]
+    kept_objects = [r for r in object_rows if not r["failed"]]
+    kept_scenes = [r for r in scene_rows if not r["failed"]]
     return {
         "method": preds.method,
         "inputs": preds.inputs,
@@ -350,6 +369,12 @@ def _result(preds, object_rows, scene_rows, cfg, failures, small_masks, gt_total
                   "f_score": _mean(scored_scenes, "f_score"), "f_score_loose": _mean(scored_scenes, "f_score_loose"),
                   "count": len(scored_scenes), "failed": sum(r["failed"] for r in scene_rows)},
         "layout": {"box_iou": _mean(scene_rows, "box_iou")},
+        "official_rule": {  # the official scripts' averages: failed objects and scenes left out, whatever skip_failed
+            "object": {"cd": _mean(kept_objects, "cd"), "f_score": _mean(kept_objects, "f_score"),
+                       "count": len(kept_objects)},
+            "scene": {"cd": _mean(kept_scenes, "cd"), "cd_s": _mean(kept_scenes, "cd_s"),
+                      "f_score": _mean(kept_scenes, "f_score"), "count": len(kept_scenes)},
+            "layout": {"box_iou": _mean(kept_scenes, "box_iou")}},
         "coverage": gt_covered / gt_total if gt_total else None,
         "objects_expected": gt_total,
         "objects_predicted": gt_covered,

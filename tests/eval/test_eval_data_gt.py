@@ -152,3 +152,98 @@ def test_cli_scores_the_official_layout_against_the_eval_data(toy_world, eval_da
     assert m["object"]["f_score"] > 70 and m["method"] == "official (official layout)"
     table = (tmp_path / "ev" / "table.md").read_text()
     assert "| official (official layout) |" in table and f"GT: the evaluation data {eval_data}" in table
+
+
+def test_a_folder_of_one_level_is_scored_at_that_level_only(toy_world, eval_data, tmp_path, capsys):
+    # the official code writes object files and scene files into different folders: each folder alone
+    # must not score the other level as all failed
+    write_predictions(toy_world, tmp_path / "ours")
+    write_official_layout(tmp_path / "ours", toy_world, tmp_path / "objects")
+    scenes = tmp_path / "scenes"
+    scenes.mkdir()
+    for glb in (tmp_path / "objects").glob("*.glb"):
+        glb.rename(scenes / glb.name)
+    args = ["--pred-layout", "official", "--eval-data", str(eval_data), "--data", str(toy_world),
+            "eval.points_per_mesh=600", "eval.fit_points=300", "eval.restarts=4", "eval.object_steps=20",
+            "eval.scene_steps=20", "eval.min_mask_area=0"]
+
+    def run(pred, out, *levels):
+        return main(["eval", "--pred", str(pred), "--out", str(tmp_path / out), *levels, *args])
+
+    assert run(tmp_path / "objects", "e0") == 2  # both levels asked of a folder of object files
+    err = capsys.readouterr().err
+    assert "no {uid}.glb scene file" in err and "pass --levels object" in err and not (tmp_path / "e0").exists()
+    assert run(tmp_path / "objects", "eo", "--levels", "object") == 0
+    obj = json.loads((tmp_path / "eo" / "metrics.json").read_text())
+    assert obj["protocol"]["levels"] == ["object"] and obj["scene"]["count"] == 0 and obj["scene"]["failed"] == 0
+    assert obj["object"]["count"] > 0 and obj["object"]["failed"] == 0
+    assert "levels scored: object;" in (tmp_path / "eo" / "table.md").read_text()
+    assert run(scenes, "es", "--levels", "scene") == 0
+    sc = json.loads((tmp_path / "es" / "metrics.json").read_text())
+    assert sc["protocol"]["levels"] == ["scene"] and sc["object"]["count"] == 0 and sc["scene"]["failed"] == 0
+    assert sc["scene"]["count"] == 1 and sc["scene"]["f_score_loose"] == 100.0
+    assert run(scenes, "e1") == 2
+    assert "no {uid}_{obj}.ply object file" in capsys.readouterr().err
+
+
+def test_official_rule_drops_the_failed_objects_from_the_same_rows(toy_world, eval_data, tmp_path):
+    write_predictions(toy_world, tmp_path / "pred", stretch=1.4, fail_first=True)
+    res = evaluate_predictions(tmp_path / "pred", toy_world, SMALL, eval_data=eval_data)
+    kept = [r for r in res["per_object"] if not r["failed"]]
+    assert res["object"]["failed"] == 1 and len(kept) == res["object"]["count"] - 1
+    assert res["official_rule"]["object"]["count"] == len(kept)
+    assert res["official_rule"]["object"]["f_score"] == pytest.approx(np.mean([r["f_score"] for r in kept]))
+    assert res["official_rule"]["object"]["f_score"] > res["object"]["f_score"]  # the failure's 0 left out
+    dropped = evaluate_predictions(tmp_path / "pred", toy_world, EvalConfig(**{**SMALL.__dict__, "skip_failed": True}),
+                                   eval_data=eval_data)
+    assert dropped["object"]["f_score"] == pytest.approx(res["official_rule"]["object"]["f_score"])
+
+
+def test_the_undecimated_mesh_cache_is_bounded_and_least_recently_used(monkeypatch):
+    import pixarmesh.eval.evaluate as ev
+
+    reads = []
+
+    class Data:
+        root = "released"
+
+        def gt_mesh(self, model_id):
+            reads.append(model_id)
+            return np.zeros((100, 3)), np.zeros((10, 3), np.int64)  # 2,400 + 240 bytes
+
+    monkeypatch.setattr(ev, "MESH_CACHE_BYTES", 3 * 2640)
+    gt = ev._EvalDataGT(None, Data())
+
+    def get(m):
+        return gt.object_mesh(ev.GTObject(0, 0, None, None, None, 0, 0, m))
+
+    for m in "abcab":
+        get(m)
+    assert reads == list("abc")  # a and b came from the cache
+    get("d")  # over three meshes: c, the least recently used, is dropped
+    assert list(gt._meshes) == ["a", "b", "d"] and gt._cached_bytes == 3 * 2640
+    get("c")
+    get("b")
+    assert reads == list("abcdc")
+
+
+def test_the_inference_index_reads_only_the_run_subset_and_names_what_is_missing(toy_world, eval_data, tmp_path):
+    import shutil
+
+    from pixarmesh.data.dataset import ObjectDataset
+    from pixarmesh.data.eval_data import EvalDataReader
+    from pixarmesh.infer.loading import inference_config
+
+    broken = tmp_path / "broken"
+    shutil.copytree(eval_data, broken)
+    uid = PackedReader(toy_world).object_table("test")["uid"][0]
+    (broken / "depth_pro_aligned_npy" / f"{uid}.npy").unlink()
+    cfg = inference_config(None, toy_world, "pred", "pred")
+    reader = EvalDataReader(toy_world, broken)
+    outside = ObjectDataset(cfg, "test", train=False, targets=False, reader=reader, uids=[])
+    assert outside.items == [] and dict(outside.skipped) == {}  # the image is not in the run: never read
+    inside = ObjectDataset(cfg, "test", train=False, targets=False, reader=reader, uids=[uid])
+    assert inside.items == [] and dict(inside.skipped) == {"aligned depth missing": 1}
+    whole = ObjectDataset(cfg, "test", train=False, targets=False, reader=EvalDataReader(toy_world, eval_data),
+                          uids=[uid])
+    assert whole.items and not whole.skipped.get("bad image")
