@@ -53,6 +53,8 @@ class DataConfig:
         lo, hi = self.train_bound
         if lo > hi:
             raise ValueError(f"train_bound must satisfy low <= high, got {self.train_bound}")
+        if self.normal_estimator != "depth" and not self.point_normals:
+            raise ValueError(f"normal_estimator {self.normal_estimator!r} has no effect: point_normals is false")
 
 
 # Each tokenizer's own settings (the defaults of its class; tests/tokenizers/test_registry.py keeps them equal)
@@ -79,6 +81,11 @@ class TokenizerConfig:
                 setattr(self, key, value)
 
     def validate(self) -> None:
+        # a setting of the other tokenizer would be ignored: say so instead
+        if self.name != "edgerunner" and self.order is not None:
+            raise ValueError(f"order {self.order!r} is an EdgeRunner setting; {self.name} has none (remove it)")
+        if self.name != "bpt" and self.reference_compat:
+            raise ValueError(f"reference_compat is a BPT setting; {self.name} has none (remove it)")
         if self.name == "bpt" and self.resolution % self.blocks_per_axis:
             raise ValueError(
                 f"resolution {self.resolution} is not divisible by blocks_per_axis {self.blocks_per_axis}"
@@ -164,6 +171,12 @@ class ModelConfig:
             raise ValueError(f"cross_mem_kv={self.cross_mem_kv} needs conditioning: cross_attention")
         if self.face_rows and self.face_rows < len(self.face_buckets) + 2:
             raise ValueError(f"face_rows {self.face_rows} < len(face_buckets) + 2 = {len(self.face_buckets) + 2}")
+        if self.conditioning != "prefix" and (self.face_buckets or self.face_rows):
+            raise ValueError(f"face_buckets / face_rows are prefix-conditioning settings; conditioning "
+                             f"{self.conditioning!r} has no face-count table (remove them)")
+        for name, width in (("mlp_ratio", self.n_embd), ("encoder_ff_ratio", self.encoder_width)):
+            if round(getattr(self, name) * width) < 1:
+                raise ValueError(f"{name}={getattr(self, name)} leaves no hidden unit at width {width}")
 
 
 @dataclass
@@ -234,3 +247,8 @@ class Config:
     model: ModelConfig = param(ModelConfig(), "encoder, context aggregation and decoder")
     train: TrainConfig = param(TrainConfig(), "optimization, schedule, checkpoints and logging")
     eval: EvalConfig = param(EvalConfig(), "the evaluation protocol (paper defaults; smaller for CPU runs)")
+
+    def validate(self) -> None:
+        if self.model.decode_constraint == "official" and self.tokenizer.name != "edgerunner":
+            raise ValueError(f"model.decode_constraint 'official' is the released EdgeRunner's decoding; tokenizer "
+                             f"{self.tokenizer.name!r} decodes under its grammar (model.decode_constraint=grammar)")
