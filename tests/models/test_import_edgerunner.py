@@ -163,6 +163,15 @@ def test_the_other_variants_checkpoint_names_the_right_command(tmp_path):
         import_weights("bpt", tmp_path / "er", tmp_path / "r2", config=TINY)
 
 
+def test_a_count_in_config_json_must_be_a_positive_integer(tmp_path):
+    official_checkpoint(tmp_path / "src")
+    cfg = json.loads((tmp_path / "src" / "config.json").read_text())
+    for key, value in (("hidden_size", -32), ("hidden_size", 32.5), ("num_attention_heads", 0), ("ffn_dim", "big")):
+        (tmp_path / "src" / "config.json").write_text(json.dumps({**cfg, key: value}))
+        with pytest.raises(WeightLoadError, match=f"config.json has {key}={value!r}, expected a positive integer"):
+            import_weights("edgerunner", tmp_path / "src", tmp_path / "run", config=TINY)
+
+
 def test_missing_hub_id_says_how_to_download_it(tmp_path, monkeypatch):
     monkeypatch.setenv("HF_HUB_CACHE", str(tmp_path / "empty_cache"))
     monkeypatch.setenv("HF_HUB_OFFLINE", "1")

@@ -74,10 +74,16 @@ def canonical_name(role: str, name: str, form: str) -> str:
     return rename(name, UPSTREAM) if form == "upstream" else name
 
 
+_COUNTS = ("hidden_size", "num_hidden_layers", "num_attention_heads", "ffn_dim")  # positive integers
+
+
 def _need(cfg: dict, key: str, where: str):
     if key not in cfg:
         raise WeightLoadError(f"{where}: config.json has no {key!r}")
-    return cfg[key]
+    value = cfg[key]
+    if key in _COUNTS and (not isinstance(value, int) or isinstance(value, bool) or value < 1):
+        raise WeightLoadError(f"{where}: config.json has {key}={value!r}, expected a positive integer")
+    return value
 
 
 def _decoder_settings(cfg: dict | None, shape, report: ImportReport, where: str) -> dict:

@@ -59,11 +59,20 @@ class LazyTensors(Mapping):
                 raise
             except Exception as e:  # the readers' own error types differ across versions
                 raise WeightLoadError(f"{file}: cannot read weights: {e}") from None
+            h = self._handles[file]
+            if not hasattr(h, "get_tensor") and not (
+                    isinstance(h, Mapping) and all(isinstance(v, torch.Tensor) for v in h.values())):
+                del self._handles[file]
+                raise WeightLoadError(f"{file}: expected a state dict (tensor name -> tensor), got {type(h).__name__}")
         return self._handles[file]
 
     def __getitem__(self, name: str) -> torch.Tensor:
         h = self._open(self.files[name])
-        return h.get_tensor(name) if hasattr(h, "get_tensor") else h[name]
+        t = h.get_tensor(name) if hasattr(h, "get_tensor") else h[name]
+        if t.is_floating_point() and not torch.isfinite(t).all():
+            raise WeightLoadError(f"{self.files[name]}: tensor {name!r} holds NaN or infinite values; "
+                                  f"the file is damaged (download it again)")
+        return t
 
     def shape(self, name: str) -> tuple[int, ...]:
         h = self._open(self.files[name])
@@ -115,8 +124,10 @@ def _index_files(folder: Path, index_name: str) -> dict[str, Path]:
     index = folder / index_name
     try:
         weight_map = json.loads(index.read_text())["weight_map"]
-    except (OSError, ValueError, KeyError) as e:
+    except (OSError, ValueError, KeyError, TypeError) as e:
         raise WeightLoadError(f"{index}: not a readable shard index with a weight_map ({e})") from None
+    if not isinstance(weight_map, dict) or not all(isinstance(v, str) for v in weight_map.values()):
+        raise WeightLoadError(f"{index}: weight_map must map each tensor name to its shard file name")
     files = {name: folder / shard for name, shard in weight_map.items()}
     missing = sorted({str(f) for f in files.values() if not f.is_file()})
     if missing:
