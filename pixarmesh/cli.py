@@ -35,6 +35,26 @@ class _Parser(argparse.ArgumentParser):
         raise CommandLineError(f"{self.prog}: {message} (see {self.prog} --help)")
 
 
+def number(kind: type, check: str):
+    """An argparse `type` for a numeric option: `kind` (int or float) inside the range `check`, declared as
+    the config schema declares a field's (`pixarmesh.config.Range`: "> 0", ">= 1", "[0, 1)" ...; finite)."""
+    from pixarmesh.config import Range
+
+    rng = Range.parse(check)
+
+    def convert(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {'an integer' if kind is int else 'a number'}, got {text!r}") from None
+        if not rng.contains(value):
+            raise argparse.ArgumentTypeError(f"must be {rng.describe()}, got {text}")
+        return value
+
+    convert.__name__ = kind.__name__  # argparse names the type in its own messages
+    return convert
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="pixarmesh",
@@ -86,20 +106,20 @@ def build_parser() -> argparse.ArgumentParser:
                                                    "are replaced, atomically; a non-empty folder it did not write is refused)")
     _add_overwrite_arg(p)
     p.add_argument("--scenes", type=int, default=20, help="rooms to generate (one image each)")
-    p.add_argument("--seed", type=int, default=0, help="random seed (same seed, same arrays)")
+    p.add_argument("--seed", type=number(int, ">= 0"), default=0, help="random seed (same seed, same arrays)")
     p.add_argument("--height", type=int, default=484, help="image height in pixels")
     p.add_argument("--width", type=int, default=648, help="image width in pixels")
     p.add_argument("--models-per-class", type=int, default=None,
                    help="furniture models per class shared by all rooms (default: max(2, ceil(scenes / 4)))")
-    p.add_argument("--test-scenes", type=int, default=None, help="scenes in the test split (default ~20 %%)")
-    p.add_argument("--val-scenes", type=int, default=None, help="scenes in the val split (default ~10 %%)")
+    p.add_argument("--test-scenes", type=number(int, ">= 0"), default=None, help="scenes in the test split (default ~20 %%)")
+    p.add_argument("--val-scenes", type=number(int, ">= 0"), default=None, help="scenes in the val split (default ~10 %%)")
     p.set_defaults(func=_run_make_toy_data)
 
     p = sub.add_parser("check-data", help="check a packed dataset against the conventions the code assumes (frames, bounds, mirrored instances, subsets) on a few rows")
     p.add_argument("--data", required=True, help="dataset root (packed/, meta/)")
     p.add_argument("--split", default="train", help="split whose rows are checked")
-    p.add_argument("--rows", type=int, default=8, help="rows to check (seeded random choice)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the row choice")
+    p.add_argument("--rows", type=number(int, ">= 1"), default=8, help="rows to check (seeded random choice)")
+    p.add_argument("--seed", type=number(int, ">= 0"), default=0, help="seed of the row choice")
     p.add_argument("--json", default=None, help="also write the report to this JSON file")
     p.set_defaults(func=_run_check_data)
 
@@ -111,13 +131,13 @@ def build_parser() -> argparse.ArgumentParser:
                         "-> <model_id>.ply, the name the dataset looks up; with --include raw_model.obj)")
     p.add_argument("--include", default=None, metavar="GLOB",
                    help="only input files whose name matches GLOB (e.g. raw_model.obj)")
-    p.add_argument("--workers", type=int, default=1, help="worker processes")
-    p.add_argument("--max-tokens", type=int, default=None, help="reject meshes that need more tokens under any configured tokenizer")
+    p.add_argument("--workers", type=number(int, ">= 1"), default=1, help="worker processes")
+    p.add_argument("--max-tokens", type=number(int, ">= 1"), default=None, help="reject meshes that need more tokens under any configured tokenizer")
     p.add_argument("--tokenizers", default="edgerunner,bpt", help="comma-separated tokenizers to count tokens with ('' for none)")
-    p.add_argument("--tau", type=float, default=0.01, help="Hausdorff threshold of the selection rule (canonical frame)")
+    p.add_argument("--tau", type=number(float, "> 0"), default=0.01, help="Hausdorff threshold of the selection rule (canonical frame)")
     p.add_argument("--qs", default="128,256,512,1024", help="comma-separated quantization levels q (merge distance 1/q)")
     p.add_argument("--targets", default="800,2000,4000", help="comma-separated face targets of the quadric collapse")
-    p.add_argument("--hausdorff-samples", type=int, default=20000, help="face samples per direction of the Hausdorff distance")
+    p.add_argument("--hausdorff-samples", type=number(int, ">= 1"), default=20000, help="face samples per direction of the Hausdorff distance")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_run_preprocess)
 
@@ -135,9 +155,9 @@ def build_parser() -> argparse.ArgumentParser:
                                                    "only these are replaced, atomically; a non-empty folder it did not write is refused)")
     _add_overwrite_arg(p)
     _add_perception_args(p)
-    p.add_argument("--temperature", type=float, default=0.0, help="sampling temperature (0 = greedy)")
-    p.add_argument("--seed", type=int, default=0, help="sampling seed")
-    p.add_argument("--max-new-tokens", type=int, default=None, help="token cap per object (default: model.max_seq_len - 1)")
+    p.add_argument("--temperature", type=number(float, ">= 0"), default=0.0, help="sampling temperature (0 = greedy)")
+    p.add_argument("--seed", type=number(int, ">= 0"), default=0, help="sampling seed")
+    p.add_argument("--max-new-tokens", type=number(int, ">= 1"), default=None, help="token cap per object (default: model.max_seq_len - 1)")
     _add_grow_boxes_arg(p)
     p.set_defaults(func=_run_reconstruct)
 
@@ -145,11 +165,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--checkpoint", required=True, help="run dir, checkpoints/ folder, step folder or model.safetensors")
     _add_inference_args(p)
     p.add_argument("--layout", choices=("pred", "gt"), default="pred", help="gt: pose tokens forced to the GT boxes, only meshes generated")
-    p.add_argument("--temperature", type=float, default=0.0, help="sampling temperature (0 = greedy)")
-    p.add_argument("--top-k", type=int, default=0, help="top-k filtering (0 = off)")
-    p.add_argument("--top-p", type=float, default=1.0, help="nucleus filtering (1 = off)")
-    p.add_argument("--seed", type=int, default=0, help="sampling seed")
-    p.add_argument("--max-new-tokens", type=int, default=None, help="token cap per object after <bos> (default model.max_seq_len - 1)")
+    p.add_argument("--temperature", type=number(float, ">= 0"), default=0.0, help="sampling temperature (0 = greedy)")
+    p.add_argument("--top-k", type=number(int, ">= 0"), default=0, help="top-k filtering (0 = off)")
+    p.add_argument("--top-p", type=number(float, "(0, 1]"), default=1.0, help="nucleus filtering (1 = off)")
+    p.add_argument("--seed", type=number(int, ">= 0"), default=0, help="sampling seed")
+    p.add_argument("--max-new-tokens", type=number(int, ">= 1"), default=None, help="token cap per object after <bos> (default model.max_seq_len - 1)")
     p.add_argument("--device", default=None, help="torch device (default: cuda when available, else cpu)")
     p.add_argument("--gt-face-counts", action="store_true", help="oracle/debug: condition on the GT face counts instead of 0 = unknown")
     _add_grow_boxes_arg(p)
@@ -168,7 +188,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("baseline", help="reference baseline: class mean box at the observed centroid holding the class medoid mesh")
     _add_inference_args(p)
     p.add_argument("--train-split", default=None, help="split the class statistics come from (default data.train_split)")
-    p.add_argument("--max-candidates", type=int, default=32, help="most meshes per class the medoid is chosen among")
+    p.add_argument("--max-candidates", type=number(int, ">= 1"), default=32, help="most meshes per class the medoid is chosen among")
     p.add_argument("--no-classes", action="store_true",
                    help="ignore class labels: the all-classes mean box and medoid for every object (method baseline_no_classes)")
     p.set_defaults(func=_run_baseline)
@@ -184,14 +204,18 @@ def _add_reproduce_parser(sub) -> None:
     p.add_argument("--out", required=True, help="output folder: table1.md, table1.tex, metrics.json, infer_*/, eval_*/ (resumable)")
     p.add_argument("--config", default=None, help="YAML config whose eval section sets the protocol (default: the paper's)")
     p.add_argument("--device", default=None, help="torch device (default: cuda when available, else cpu)")
-    p.add_argument("--max-new-tokens", type=int, default=None, help="token cap per object (default model.max_seq_len - 1)")
+    p.add_argument("--max-new-tokens", type=number(int, ">= 1"), default=None, help="token cap per object (default model.max_seq_len - 1)")
     p.add_argument("overrides", nargs="*", help="eval.key=value overrides, e.g. eval.restarts=6")
     p.set_defaults(func=_run_reproduce)
 
 
 def _run_reproduce(args: argparse.Namespace) -> int:
     cfg = _config(args)
+    _check_out_apart(args, checkpoint=args.checkpoint, data=args.data, eval_data=args.eval_data)
+    from pixarmesh.data.eval_data import EvalData
     from pixarmesh.reproduce import reproduce_table1
+
+    EvalData(args.eval_data)  # a missing folder is named as such, before any inference
 
     result = reproduce_table1(args.checkpoint, args.data, args.eval_data, args.out, cfg.eval, args.device,
                               args.max_new_tokens)
@@ -201,7 +225,7 @@ def _run_reproduce(args: argparse.Namespace) -> int:
 
 
 def _add_grow_boxes_arg(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--grow-boxes", type=float, default=None, metavar="QUANTILE",
+    p.add_argument("--grow-boxes", type=number(float, "[0, 0.5)"), default=None, metavar="QUANTILE",
                    help="grow each decoded box along its own axes to hold the object's observed points between their "
                         "QUANTILE and 1-QUANTILE quantiles (e.g. 0.02; default off, as in the paper)")
 
@@ -227,7 +251,7 @@ def _add_perception_args(p: argparse.ArgumentParser) -> None:
                    help="GroundingDINO and SAM: local folders or hub ids (default IDEA-Research/grounding-dino-base facebook/sam-vit-huge)")
     p.add_argument("--intrinsics", default=None, help="fx,fy,cx,cy in pixels (default: Depth Pro's focal estimate, centred principal point)")
     p.add_argument("--device", default=None, help="torch device (default: cuda when available, else cpu)")
-    p.add_argument("--min-mask-pixels", type=int, default=1000, help="drop instance masks with fewer pixels")
+    p.add_argument("--min-mask-pixels", type=number(int, ">= 0"), default=1000, help="drop instance masks with fewer pixels")
 
 
 def _config(args: argparse.Namespace):
@@ -235,6 +259,20 @@ def _config(args: argparse.Namespace):
     from pixarmesh.config import load_config
 
     return load_config(args.config, args.overrides)
+
+
+def _check_out_apart(args: argparse.Namespace, **inputs) -> None:
+    """OutputExistsError when `--out` is a file or one of the command's input folders (`io.check_output_apart`)."""
+    from pixarmesh.io import check_output_apart
+
+    check_output_apart(args.out, {"--" + k.replace("_", "-"): v for k, v in inputs.items()})
+
+
+def _check_eval_data_used(args: argparse.Namespace) -> None:
+    """UserError when --eval-data is given but neither input comes from it (it gives only predicted inputs)."""
+    if args.eval_data is not None and args.depth == "gt" and args.masks == "gt":
+        raise UserError(f"--eval-data {args.eval_data} has no effect with --depth gt --masks gt: it gives the "
+                        f"predicted depth and masks (add --depth pred and/or --masks pred, or drop --eval-data)")
 
 
 def _run_config_show(args: argparse.Namespace) -> int:
@@ -272,6 +310,7 @@ def _run_train(args: argparse.Namespace) -> int:
 
 def _run_eval(args: argparse.Namespace) -> int:
     cfg = _config(args)  # without --config: the paper's protocol defaults plus the overrides
+    _check_out_apart(args, pred=args.pred, baseline=args.baseline, data=args.data, eval_data=args.eval_data)
     from pixarmesh.eval.report import run_eval
 
     metrics = run_eval(args.pred, args.data, args.out, cfg.eval, baseline_dirs=args.baseline,
@@ -331,6 +370,7 @@ def _run_preprocess(args: argparse.Namespace) -> int:
     from pixarmesh.tokenizers import available_tokenizers
 
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    _check_out_apart(args, input=args.input)
     ints = {"qs": _int_list(args.qs, "--qs"), "targets": _int_list(args.targets, "--targets")}
     tokenizers = tuple(x.strip() for x in args.tokenizers.split(",") if x.strip())
     unknown = [t for t in tokenizers if t not in available_tokenizers()]
@@ -388,6 +428,7 @@ def _run_perceive(args: argparse.Namespace) -> int:
 
     from pixarmesh.perception.runner import run_perceive
 
+    _check_out_apart(args, input=args.input)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     intrinsics, settings = _perception_inputs(args)
     summary = run_perceive(args.input, args.out, args.depth_model, args.seg_models[0], args.seg_models[1],
@@ -410,6 +451,8 @@ def _print_inference_summary(summary: dict, out: str) -> None:
 def _run_infer(args: argparse.Namespace) -> int:
     from pixarmesh.infer.commands import infer
 
+    _check_out_apart(args, checkpoint=args.checkpoint, data=args.data, eval_data=args.eval_data)
+    _check_eval_data_used(args)
     summary = infer(args.checkpoint, args.data, args.out, args.split, args.subset, args.depth, args.masks,
                     args.layout, args.temperature, args.top_k, args.top_p, args.seed, args.max_new_tokens,
                     args.device, args.gt_face_counts, args.grow_boxes, eval_data=args.eval_data)
@@ -430,6 +473,8 @@ def _run_import_weights(args: argparse.Namespace) -> int:
 def _run_baseline(args: argparse.Namespace) -> int:
     from pixarmesh.infer.commands import baseline
 
+    _check_out_apart(args, data=args.data, eval_data=args.eval_data)
+    _check_eval_data_used(args)
     summary = baseline(args.data, args.out, args.split, args.subset, args.depth, args.masks, args.train_split,
                        args.max_candidates, use_classes=not args.no_classes, eval_data=args.eval_data)
     _print_inference_summary(summary, args.out)
@@ -472,10 +517,23 @@ def check_device(device: str | None) -> None:
         raise DeviceError(f"--device {device}: MPS is not available here; use --device cpu")
 
 
+def _take_late_overrides(parser: argparse.ArgumentParser, args: argparse.Namespace, extra: list[str]) -> None:
+    """`key=value` words after a subcommand's options go to its overrides (argparse gives its `overrides`
+    positional only the words before the first option when other positionals come first, as in
+    `import-weights VARIANT SRC --out DIR key=value`); any other leftover is a usage error."""
+    if not extra:
+        return
+    if hasattr(args, "overrides") and all("=" in w and not w.startswith("-") for w in extra):
+        args.overrides = [*args.overrides, *extra]
+        return
+    parser.error(f"unrecognized arguments: {' '.join(extra)}")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     try:
-        args = parser.parse_args(argv)
+        args, extra = parser.parse_known_args(argv)
+        _take_late_overrides(parser, args, extra)
         if not getattr(args, "func", None):
             parser.print_help()
             return 0

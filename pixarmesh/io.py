@@ -30,7 +30,7 @@ from pathlib import Path
 
 from pixarmesh.errors import OutputExistsError
 
-__all__ = ["atomic_write_text", "atomic_write_bytes", "atomic_open", "atomic_dir", "atomic_output_dir",
+__all__ = ["atomic_write_text", "atomic_write_bytes", "atomic_open", "atomic_dir", "atomic_output_dir", "check_output_apart",
            "check_output_dir", "OUTPUTS_MANIFEST"]
 
 OUTPUTS_MANIFEST = ".pixarmesh-outputs.json"  # {command: [top-level entries it wrote]}
@@ -61,6 +61,8 @@ def atomic_open(path: str | os.PathLike, mode: str = "wb") -> Iterator:
     if "w" not in mode:
         raise ValueError(f"atomic_open writes only, got mode {mode!r}")
     path = Path(path)
+    if path.is_dir():  # checked first: os.replace would name the temporary file
+        raise IsADirectoryError(errno.EISDIR, "is a folder; pass a file path", str(path))
     _make_parent(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
@@ -142,6 +144,28 @@ def check_output_dir(path: str | os.PathLike, owner: str, overwrite: bool = Fals
         raise OutputExistsError(
             f"output folder {path} is not empty ({shown}) and was not written by `pixarmesh {owner}`; "
             f"choose a new or empty folder, or pass --overwrite to replace only {owner}'s own outputs there")
+
+
+def check_output_apart(out: str | os.PathLike, inputs: dict[str, str | os.PathLike | list | None]) -> None:
+    """Raise `OutputExistsError` when the output folder `out` is a file or is one of the command's input
+    folders (`inputs`: option name -> path or paths; a file stands for its folder), where the command's
+    files (`summary.json`, `metrics.json` ...) would replace or mix with the inputs' own.
+
+    A new folder inside an input is allowed. Call it before any work.
+    """
+    path = Path(out)
+    if path.exists() and not path.is_dir():
+        raise OutputExistsError(f"output folder {path} is a file; pass a folder path")
+    target = path.resolve()
+    for flag, value in inputs.items():
+        for given in value if isinstance(value, (list, tuple)) else [value]:
+            if given is None:
+                continue
+            folder = Path(given).resolve()
+            folder = folder.parent if folder.is_file() else folder
+            if folder == target:
+                raise OutputExistsError(f"--out {out} is the {flag} folder {given}: the outputs would mix with its "
+                                        f"files; choose another output folder (a new one inside it is fine)")
 
 
 @contextlib.contextmanager
