@@ -145,7 +145,8 @@ def _check_inst_ids(ids: list[int], where: str) -> None:
 
 
 def read_subset_file(path: Path) -> list[dict]:
-    """Lines `{"image_id", "width", "height"}` of an evaluation subset file, or `DataError` naming the line."""
+    """Lines `{"image_id", "width", "height"}` of an evaluation subset file; `DataError` naming the bad line, or the
+    file when it lists no image."""
     if not path.is_file():
         raise DataError(f"{path}: evaluation subset file not found")
     out = []
@@ -158,6 +159,9 @@ def read_subset_file(path: Path) -> list[dict]:
                         "height": int(item["height"])})
         except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
             raise DataError(f"{path}:{n}: bad subset line ({e})") from e
+    if not out:
+        raise DataError(f"{path}: lists no image; nothing to score (one line {{\"image_id\", \"width\", \"height\"}} "
+                        f"per image)")
     return out
 
 

@@ -153,9 +153,10 @@ class _EvalDataGT:
 
 
 def _whole_split(reader: PackedReader, split: str, path: Path) -> tuple[list[str], None]:
+    uids = list(reader.object_table(split)["uid"])  # an unknown split is an error before any warning
     warnings.warn(f"{path}: evaluation subset file not found: evaluating every image of split {split!r} instead",
                   stacklevel=4)
-    return list(reader.object_table(split)["uid"]), None
+    return uids, None
 
 
 def _gt_problem(kind: str, e: DataError) -> str:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from pixarmesh.data.front3d import DataError
 from pixarmesh.eval.evaluate import evaluate_predictions
 from pixarmesh.eval.official import read_official
 from pixarmesh.eval.tables import latex_main_table, markdown_tables
@@ -43,7 +44,12 @@ def run_eval(pred_dirs: list[str | Path], data_root: str | Path, out: str | Path
     if pred_layout not in ("ours", "official"):
         raise ValueError(f"pred_layout must be 'ours' or 'official', got {pred_layout!r}")
     out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)  # an output path that cannot be a folder fails before the scoring
     preds = [read_official(d) if pred_layout == "official" else d for d in pred_dirs]
+    for p in preds:
+        if pred_layout == "official" and not p.images and not p.unreadable:
+            raise DataError(f"{p.root}: no {{uid}}_{{obj}}.ply or {{uid}}.glb file, so nothing to score (pass a "
+                            f"folder in the official output layout, or --pred-layout ours)")
     runs = [evaluate_predictions(d, data_root, cfg, split=split, device=device, progress=progress, eval_data=eval_data,
                                  levels=levels) for d in [*preds, *baseline_dirs]]
     main = summary_of(runs[0])

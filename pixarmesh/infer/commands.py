@@ -50,10 +50,10 @@ def baseline(data: str, out: str, split: str = "test", subset: str | None = None
     predictor = BaselinePredictor(None, f"baseline fitted on split {train_split!r} of {data}", use_classes,
                                   {"train_split": train_split, "max_candidates": max_candidates, "points": points, "seed": seed})
     check_resumable(out, run_settings(predictor, run_inputs(cfg, "pred", eval_data)))  # before the (slow) fit and its file
+    ids = read_subset(subset, data) if subset else None  # a bad subset file fails before the fit
     reader = PackedReader(data)
     predictor.stats = fit_baseline(reader, reader.root / cfg.data.processed_dir, train_split, max_candidates, points, seed)
     Path(out).mkdir(parents=True, exist_ok=True)
     write_stats(Path(out) / "baseline_stats.json", predictor.stats, train_split)
-    ids = read_subset(subset, data) if subset else None
     return run_inference(predictor, cfg, split, out, ids, layout="pred", eval_data=eval_data)
 

@@ -88,6 +88,8 @@ def read_subset(path: str | Path, root: str | Path | None = None) -> list[str]:
                 ids.append(str(json.loads(line)["image_id"]))
             except (json.JSONDecodeError, KeyError, TypeError) as e:
                 raise DataError(f"{p}:{n}: bad subset line ({e})") from e
+    if not ids:
+        raise DataError(f"{p}: lists no image; nothing to do (one {{\"image_id\": ...}} line per image)")
     return ids
 
 
@@ -271,6 +273,16 @@ def check_resumable(out: str | Path, want: dict) -> dict[str, ImagePrediction]:
     return finished
 
 
+def _check_something_to_do(uids: list[str], subset: list[str] | None, split: str) -> None:
+    """DataError when the split has no image, or the subset names none of its images: the run would do nothing."""
+    if not len(uids):
+        raise DataError(f"split {split!r} has no images; nothing to do (choose another --split)")
+    if subset is not None and not set(subset) & set(uids):
+        example = f", e.g. {sorted(subset)[0]!r}" if subset else ""
+        raise DataError(f"the subset names no image of split {split!r} ({len(set(subset))} image ids{example}); "
+                        f"nothing to do (check the subset file and --split)")
+
+
 def run_inference(predictor, cfg, split: str, out: str | Path, subset: list[str] | None = None,
                   layout: str = "pred", eval_data: str | Path | None = None) -> dict:
     """Run `predictor` over the images of `split` (optionally only `subset` uids); returns and writes the summary.
@@ -278,9 +290,10 @@ def run_inference(predictor, cfg, split: str, out: str | Path, subset: list[str]
     `eval_data`: the predicted depth and masks come from this evaluation-data folder (`EvalDataReader`).
     """
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     reader = EvalDataReader(cfg.data.root, eval_data) if eval_data is not None else None
     ds = ObjectDataset(cfg, split, train=False, targets=False, reader=reader)
+    _check_something_to_do(ds.reader.object_table(split)["uid"], subset, split)
+    out.mkdir(parents=True, exist_ok=True)
     by_row: dict[int, list[tuple[int, int]]] = defaultdict(list)
     for i, (row, k) in enumerate(ds.items):
         by_row[row].append((i, k))
