@@ -48,6 +48,29 @@ def _run_dir(root: Path, name: str, weights_tokenizer: str = "edgerunner", trunc
     return run
 
 
+def _bad_weight_sources(root: Path) -> None:
+    """Checkpoint folders of the released layout whose index or .bin holds the wrong kind of object."""
+    import json
+
+    import torch
+
+    (root / "src_index_list").mkdir()
+    (root / "src_index_list" / "model.safetensors.index.json").write_text(json.dumps({"weight_map": ["a"]}))
+    (root / "src_bin_list").mkdir()
+    torch.save([torch.zeros(2)], root / "src_bin_list" / "pytorch_model.bin")
+
+
+def _subset_files(root: Path) -> None:
+    """Subset files naming no image or an image of no split; an evaluation-data folder with empty subsets."""
+    import json
+
+    (root / "subset_empty.jsonl").write_text("\n")
+    (root / "subset_ghost.jsonl").write_text(json.dumps({"image_id": "nosuch", "width": 32, "height": 24}) + "\n")
+    (root / "ed_empty").mkdir()
+    for name in ("test_obj_sub_100.jsonl", "test_scene.jsonl"):
+        (root / "ed_empty" / name).write_text("")
+
+
 @pytest.fixture(scope="module")
 def sandbox(tmp_path_factory):
     """A folder holding everything the cases read: a toy world (no processed meshes), run dirs, user files."""
@@ -63,6 +86,8 @@ def sandbox(tmp_path_factory):
     (root / "home" / "photos" / "a.png").write_bytes(b"\x89PNG not really")
     (root / "empty").mkdir()
     (root / "a_file").write_text("not a folder")
+    _bad_weight_sources(root)
+    _subset_files(root)
     (root / "latin1.yaml").write_bytes(b"base: " + TINY.encode() + "\ntrain:\n  run_dir: caf\xe9\n".encode("latin-1"))
     return root
 
@@ -124,6 +149,66 @@ CASES = [
      "home", None),
     ("reproduce-missing-eval-data", ["reproduce", "table1", "--checkpoint", "{root}/run", "--data", "{root}/world",
                                      "--eval-data", "{root}/nowhere", "--out", "{root}/r1"], "nowhere", "r1"),
+    # numeric options are range-checked where they are declared (cli.number)
+    ("infer-top-p-zero", ["infer", "--checkpoint", "{root}/run", "--data", "{root}/world", "--out", "{root}/o9",
+                          "--top-p", "0"], "argument --top-p: must be in (0, 1], got 0", "o9"),
+    ("infer-negative-temperature", ["infer", "--checkpoint", "{root}/run", "--data", "{root}/world", "--out",
+                                    "{root}/o9", "--temperature", "-1"], "argument --temperature: must be >= 0", "o9"),
+    ("baseline-zero-candidates", ["baseline", "--data", "{root}/world", "--out", "{root}/o9", "--max-candidates", "0"],
+     "argument --max-candidates: must be >= 1, got 0", "o9"),
+    ("check-data-zero-rows", ["check-data", "--data", "{root}/world", "--rows", "0"], "argument --rows: must be >= 1",
+     None),
+    ("toy-data-negative-seed", ["make-toy-data", "--out", "{root}/new_world", "--seed", "-1"],
+     "argument --seed: must be >= 0, got -1", None),
+    ("reconstruct-zero-tokens", ["reconstruct", "{root}/home/photos/a.png", "--checkpoint", "{root}/run", "--out",
+                                 "{root}/o9", "--max-new-tokens", "0"], "argument --max-new-tokens: must be >= 1", None),
+    # --out is never one of the command's input folders
+    ("infer-out-is-the-data", ["infer", "--checkpoint", "{root}/run", "--data", "{root}/world", "--out", "{root}/world"],
+     "is the --data folder", None),
+    ("eval-out-is-the-predictions", ["eval", "--pred", "{root}/empty", "--data", "{root}/world", "--out", "{root}/empty"],
+     "is the --pred folder", None),
+    ("preprocess-out-is-the-input", ["preprocess", "{root}/world/meshes", "--out", "{root}/world/meshes"],
+     "is the --input folder", None),
+    ("reproduce-out-is-the-checkpoint", ["reproduce", "table1", "--checkpoint", "{root}/run", "--data", "{root}/world",
+                                         "--eval-data", "{root}/empty", "--out", "{root}/run"], "is the --checkpoint folder", None),
+    ("check-data-json-is-a-folder", ["check-data", "--data", "{root}/world", "--json", "{root}/empty"],
+     "empty: is a folder", None),
+    # a run with nothing to do says so
+    ("infer-empty-subset", ["infer", "--checkpoint", "{root}/run", "--data", "{root}/world", "--out", "{root}/o9",
+                            "--subset", "{root}/subset_empty.jsonl"], "subset_empty.jsonl: lists no image", "o9"),
+    ("infer-subset-of-no-image", ["infer", "--checkpoint", "{root}/run", "--data", "{root}/world", "--out", "{root}/o9",
+                                  "--subset", "{root}/subset_ghost.jsonl"], "the subset names no image of split 'test'",
+     "o9"),
+    ("baseline-empty-subset", ["baseline", "--data", "{root}/world", "--out", "{root}/o9", "--subset",
+                               "{root}/subset_empty.jsonl"], "subset_empty.jsonl: lists no image", "o9"),
+    ("eval-official-layout-empty", ["eval", "--pred", "{root}/empty", "--pred-layout", "official", "--data",
+                                    "{root}/world", "--out", "{root}/e4"], "nothing to score", "e4"),
+    ("infer-eval-data-unused", ["infer", "--checkpoint", "{root}/run", "--data", "{root}/world", "--out", "{root}/o9",
+                                "--eval-data", "{root}/empty"], "has no effect with --depth gt --masks gt", None),
+    # a setting that would be ignored is an error
+    ("config-order-with-bpt", ["config", "show", TINY, "tokenizer.name=bpt", "tokenizer.resolution=null",
+                               "tokenizer.order=meto"], "order 'meto' is an EdgeRunner setting", None),
+    ("config-reference-compat-with-edgerunner", ["config", "show", TINY, "tokenizer.reference_compat=true"],
+     "reference_compat is a BPT setting", None),
+    ("config-knn-without-normals", ["config", "show", TINY, "data.normal_estimator=knn"],
+     "normal_estimator 'knn' has no effect", None),
+    ("config-face-buckets-cross-attention", ["config", "show", TINY, "model.conditioning=cross_attention"],
+     "face_buckets / face_rows are prefix-conditioning settings", None),
+    ("config-official-decoding-with-bpt", ["config", "show", TINY, "tokenizer.name=bpt", "tokenizer.resolution=null",
+                                           "model.decode_constraint=official"], "the released EdgeRunner's decoding", None),
+    ("model-info-no-hidden-unit", ["model", "info", TINY, "model.mlp_ratio=1e-9"], "mlp_ratio=1e-09 leaves no hidden unit",
+     None),
+    # released checkpoints holding the wrong kind of object
+    ("import-weights-index-map-is-a-list", ["import-weights", "edgerunner", "{root}/src_index_list", "--out",
+                                            "{root}/w3"], "weight_map must map each tensor name", "w3"),
+    ("import-weights-bin-is-a-list", ["import-weights", "edgerunner", "{root}/src_bin_list", "--out", "{root}/w3"],
+     "expected a state dict (tensor name -> tensor), got list", "w3"),
+    ("reproduce-eval-data-is-a-file", ["reproduce", "table1", "--checkpoint", "{root}/run", "--data", "{root}/world",
+                                       "--eval-data", "{root}/a_file", "--out", "{root}/r3"],
+     "a_file: evaluation-data folder not found", "r3"),
+    ("reproduce-override-after-the-options", ["reproduce", "table1", "--checkpoint", "{root}/run", "--data",
+                                              "{root}/world", "--eval-data", "{root}/empty", "--out", "{root}/r3",
+                                              "eval.restarts=0"], "eval.restarts must be >= 1", "r3"),
     ("reproduce-zero-restarts", ["reproduce", "table1", "eval.restarts=0", "--checkpoint", "{root}/run", "--data",
                                  "{root}/world", "--eval-data", "{root}/empty", "--out", "{root}/r2"],
      "eval.restarts must be >= 1", "r2"),
@@ -182,3 +267,41 @@ def test_path_arguments_are_paths_not_yaml_values(sandbox, capsys, monkeypatch):
     monkeypatch.chdir(sandbox)
     assert main(["infer", "--checkpoint", "run", "--data", "2024", "--out", "o8"]) == 2
     assert capsys.readouterr().err == "error: 2024: packed dataset folder not found\n"
+
+
+def test_a_nan_tensor_in_released_weights_is_refused(tmp_path):
+    import torch
+    from safetensors.torch import save_file
+
+    from pixarmesh.models.convert import LazyTensors
+    from pixarmesh.models.weights import WeightLoadError
+
+    save_file({"ok": torch.ones(2), "bad": torch.tensor([1.0, float("nan")]), "ids": torch.arange(3)},
+              str(tmp_path / "model.safetensors"))
+    tensors = LazyTensors({k: tmp_path / "model.safetensors" for k in ("ok", "bad", "ids")})
+    assert tensors["ok"].tolist() == [1.0, 1.0] and tensors["ids"].tolist() == [0, 1, 2]
+    with pytest.raises(WeightLoadError, match="tensor 'bad' holds NaN"):
+        tensors["bad"]
+
+
+def test_an_empty_evaluation_subset_is_an_error(tmp_path):
+    from pixarmesh.data.front3d import DataError, read_subset_file
+
+    (tmp_path / "s.jsonl").write_text("\n\n")
+    with pytest.raises(DataError, match="s.jsonl: lists no image"):
+        read_subset_file(tmp_path / "s.jsonl")
+
+
+def test_overrides_after_the_options_reach_the_config(capsys):
+    # import-weights VARIANT SRC --out DIR key=value: the override is applied, not an unknown argument
+    assert main(["import-weights", "edgerunner", "/nowhere", "--out", "/nowhere/run", "model.n_layer=0"]) == 2
+    assert "no such file or folder" in capsys.readouterr().err  # the source is read first; the override parsed
+    from pixarmesh.cli import _take_late_overrides, build_parser
+
+    parser = build_parser()
+    args, extra = parser.parse_known_args(["import-weights", "edgerunner", "src", "--out", "o", "model.n_layer=2"])
+    _take_late_overrides(parser, args, extra)
+    assert args.overrides == ["model.n_layer=2"]
+    args, extra = parser.parse_known_args(["import-weights", "edgerunner", "src", "--out", "o", "stray"])
+    with pytest.raises(Exception, match="unrecognized arguments: stray"):
+        _take_late_overrides(parser, args, extra)
