@@ -149,13 +149,17 @@ def check_output_dir(path: str | os.PathLike, owner: str, overwrite: bool = Fals
 def check_output_apart(out: str | os.PathLike, inputs: dict[str, str | os.PathLike | list | None]) -> None:
     """Raise `OutputExistsError` when the output folder `out` is a file or is one of the command's input
     folders (`inputs`: option name -> path or paths; a file stands for its folder), where the command's
-    files (`summary.json`, `metrics.json` ...) would replace or mix with the inputs' own.
+    files (`summary.json`, `metrics.json` ...) would replace or mix with the inputs' own; raise
+    `NotADirectoryError` when a file is in the way of creating `out`.
 
     A new folder inside an input is allowed. Call it before any work.
     """
     path = Path(out)
     if path.exists() and not path.is_dir():
         raise OutputExistsError(f"output folder {path} is a file; pass a folder path")
+    above = next((p for p in path.absolute().parents if p.exists()), None)
+    if above is not None and not above.is_dir():
+        raise NotADirectoryError(errno.ENOTDIR, f"cannot create this output folder: {above} is a file", str(path))
     target = path.resolve()
     for flag, value in inputs.items():
         for given in value if isinstance(value, (list, tuple)) else [value]:

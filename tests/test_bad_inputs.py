@@ -171,6 +171,8 @@ CASES = [
      "is the --input folder", None),
     ("reproduce-out-is-the-checkpoint", ["reproduce", "table1", "--checkpoint", "{root}/run", "--data", "{root}/world",
                                          "--eval-data", "{root}/empty", "--out", "{root}/run"], "is the --checkpoint folder", None),
+    ("eval-out-below-a-file", ["eval", "--pred", "{root}/empty", "--data", "{root}/world", "--out", "{root}/a_file/e"],
+     "a_file/e: cannot create this output folder: {root}/a_file is a file", None),
     ("check-data-json-is-a-folder", ["check-data", "--data", "{root}/world", "--json", "{root}/empty"],
      "empty: is a folder", None),
     # a run with nothing to do says so

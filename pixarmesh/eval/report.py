@@ -44,7 +44,6 @@ def run_eval(pred_dirs: list[str | Path], data_root: str | Path, out: str | Path
     if pred_layout not in ("ours", "official"):
         raise ValueError(f"pred_layout must be 'ours' or 'official', got {pred_layout!r}")
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)  # an output path that cannot be a folder fails before the scoring
     preds = [read_official(d) if pred_layout == "official" else d for d in pred_dirs]
     for p in preds:
         if pred_layout == "official" and not p.images and not p.unreadable:

@@ -88,7 +88,7 @@ def test_reconstruct_fails_at_once_on_missing_inputs(tiny_model_dirs, tiny_check
 
     monkeypatch.setattr(rec, "load_perception_models", no_perception)
     assert main([*_args(tiny_model_dirs, photo, tiny_checkpoint, tmp_path / "q"), "--grow-boxes", "0.5"]) == 2
-    assert "grow_boxes is a quantile in [0, 0.5), got 0.5" in capsys.readouterr().err and not (tmp_path / "q").exists()
+    assert "--grow-boxes: must be in [0, 0.5), got 0.5" in capsys.readouterr().err and not (tmp_path / "q").exists()
     (tmp_path / "bad.jpg").write_bytes(b"junk")
     assert main(_args(tiny_model_dirs, tmp_path / "bad.jpg", tiny_checkpoint, tmp_path / "c")) == 2
     assert "bad.jpg" in capsys.readouterr().err and not (tmp_path / "c").exists()
