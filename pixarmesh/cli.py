@@ -37,8 +37,8 @@ class _Parser(argparse.ArgumentParser):
 
 def number(kind: type, check: str):
     """An argparse `type` for a numeric option: `kind` (int or float) inside the range `check`, declared as
-    the config schema declares a field's (`pixarmesh.config.Range`: "> 0", ">= 1", "[0, 1)" ...; finite)."""
-    from pixarmesh.config import Range
+    the config schema declares a field's (`pixarmesh.fields.Range`: "> 0", ">= 1", "[0, 1)" ...; finite)."""
+    from pixarmesh.fields import Range
 
     rng = Range.parse(check)
 

@@ -247,8 +247,3 @@ class Config:
     model: ModelConfig = param(ModelConfig(), "encoder, context aggregation and decoder")
     train: TrainConfig = param(TrainConfig(), "optimization, schedule, checkpoints and logging")
     eval: EvalConfig = param(EvalConfig(), "the evaluation protocol (paper defaults; smaller for CPU runs)")
-
-    def validate(self) -> None:
-        if self.model.decode_constraint == "official" and self.tokenizer.name != "edgerunner":
-            raise ValueError(f"model.decode_constraint 'official' is the released EdgeRunner's decoding; tokenizer "
-                             f"{self.tokenizer.name!r} decodes under its grammar (model.decode_constraint=grammar)")

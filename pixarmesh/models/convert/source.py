@@ -59,11 +59,6 @@ class LazyTensors(Mapping):
                 raise
             except Exception as e:  # the readers' own error types differ across versions
                 raise WeightLoadError(f"{file}: cannot read weights: {e}") from None
-            h = self._handles[file]
-            if not hasattr(h, "get_tensor") and not (
-                    isinstance(h, Mapping) and all(isinstance(v, torch.Tensor) for v in h.values())):
-                del self._handles[file]
-                raise WeightLoadError(f"{file}: expected a state dict (tensor name -> tensor), got {type(h).__name__}")
         return self._handles[file]
 
     def __getitem__(self, name: str) -> torch.Tensor:
