@@ -22,7 +22,6 @@ WHOLE = "# whole:"
 
 # file:function (Class.method for methods) -> its length today, which it may not exceed
 KNOWN_LONG: dict[str, int] = {
-    "pixarmesh/cli.py:build_parser": 138,  # one subparser block per subcommand
     "pixarmesh/tokenizers/_bpt_patches.py:fan_patches": 89,
     "pixarmesh/tokenizers/_edgerunner_traversal.py:traverse": 85,
 }
