@@ -101,7 +101,6 @@ def _choose(logits: torch.Tensor, s: SamplingConfig, gen: torch.Generator | None
     return torch.multinomial(sampling_probs(logits, s), 1, generator=gen)[:, 0]
 
 
-@torch.no_grad()
 class _Constraint:
     """A grammar's tables on the device, and the DFA state of each row still in the batch."""
 
@@ -191,6 +190,7 @@ def _stopped(tok: torch.Tensor, stop: torch.Tensor) -> tuple[torch.Tensor, torch
     return done, done
 
 
+@torch.no_grad()
 def generate_tokens(decoder: Decoder, cond: torch.Tensor, bos_id: int, grammar=None,
                     sampling: SamplingConfig | None = None, stop_state: int | None = None,
                     num_faces: torch.Tensor | None = None, stop_ids: tuple[int, ...] = (),

@@ -300,3 +300,23 @@ def test_qk_norm_cache_stays_in_the_attention_dtype(monkeypatch):
         _, cache = d.prefill(torch.tensor([[1, 2, 3]]), torch.randn(1, 3, 8), capacity_tokens=8)
     assert cache.k[0].dtype == cache.v[0].dtype == torch.bfloat16
     assert cache.cross[0][0].dtype == cache.cross[0][1].dtype == torch.bfloat16
+
+
+@pytest.mark.parametrize("use_cache", [True, False])
+def test_generation_builds_no_autograd_graph(monkeypatch, use_cache):
+    tok = TOKENIZERS["edgerunner"]()
+    model, _, cond = model_and_cond(tok, "prefix")
+    cond = cond.detach().requires_grad_(True)  # a graph would reach it through every step
+    seen = []
+    step, forward = model.decoder.step, model.decoder.forward
+
+    def record(fn):
+        def wrapped(*args, **kwargs):
+            seen.append(torch.is_grad_enabled())
+            return fn(*args, **kwargs)
+        return wrapped
+
+    monkeypatch.setattr(model.decoder, "step", record(step))
+    monkeypatch.setattr(model.decoder, "forward", record(forward))
+    generate_tokens(model.decoder, cond, tok.bos_id, tok.grammar(), SamplingConfig(max_new_tokens=8, use_cache=use_cache))
+    assert seen and not any(seen)

@@ -223,7 +223,7 @@ def test_nothing_to_preprocess_and_an_unwritable_output_fail_before_any_work(tmp
     (tmp_path / "file").write_text("a file, not a folder")
     assert cli.main(["preprocess", str(tmp_path / "in"), "--out", str(tmp_path / "file" / "out"), "--no-progress"]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and f"{tmp_path / 'file' / 'out'}: output folder cannot be written" in err
+    assert err.count("\n") == 1 and f"{tmp_path / 'file' / 'out'}: cannot create this output folder" in err
 
 
 @pytest.mark.skipif(not Path("/proc/self").is_dir() or shutil.which("pgrep") is None, reason="needs /proc and pgrep")
